@@ -675,22 +675,23 @@ def _cell_error(L, j, i, h):
     """A-posteriori bound on the interpolation error in lattice cell ``(j, i)`` (notes)."""
     # Values against derivatives along the four edges: |dz - h (g_a + g_b) / 2| is
     # h^3 |D^3 g| / 12 for a smooth map, large across a kink or a change of branch.
-    gap = 0.0
+    # Squared norms, one square root each at the end (hypot is several times slower).
+    gap2 = 0.0
     for a, b, c, d in ((j, i, j, i + 1), (j + 1, i, j + 1, i + 1)):
         ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * h * (L[a, b, _GXX] + L[c, d, _GXX])
         ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * h * (L[a, b, _GXY] + L[c, d, _GXY])
-        gap = max(gap, math.hypot(ex, ey))
+        gap2 = max(gap2, ex * ex + ey * ey)
     for a, b, c, d in ((j, i, j + 1, i), (j, i + 1, j + 1, i + 1)):
         ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * h * (L[a, b, _GYX] + L[c, d, _GYX])
         ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * h * (L[a, b, _GYY] + L[c, d, _GYY])
-        gap = max(gap, math.hypot(ex, ey))
+        gap2 = max(gap2, ex * ex + ey * ey)
     # Symmetry of the second derivative: dy(dg/dx) against dx(dg/dy), h^2 |D^3 g|.
-    cross = 0.0
+    cross2 = 0.0
     for a, b, c, d in ((j, i, j + 1, i + 1), (j + 1, i + 1, j, i)):
         ex = (L[c, b, _GXX] - L[a, b, _GXX]) - (L[a, d, _GYX] - L[a, b, _GYX])
         ey = (L[c, b, _GXY] - L[a, b, _GXY]) - (L[a, d, _GYY] - L[a, b, _GYY])
-        cross = max(cross, math.hypot(ex, ey))
-    return ERROR_SAFETY * (0.125 * gap + 0.125 * h * cross)
+        cross2 = max(cross2, ex * ex + ey * ey)
+    return ERROR_SAFETY * (0.125 * math.sqrt(gap2) + 0.125 * h * math.sqrt(cross2))
 
 
 @njit(cache=True, error_model="numpy")
@@ -900,174 +901,197 @@ def _render_face_lattice(
             for i in range(max(ia, 0), min(ib, ni - 2) + 1):
                 cell[kk, i] = _NEAR_VERTEX
     inv_h = 1.0 / h
+    hh = 0.5 * h
     have_prev = False
     px = prx = pry = 0.0
     pfz_re = pfz_im = pfzb_re = pfzb_im = 0.0
-    zx = zy = 0.0
-    for row in range(r0, r1 + 1):
-        kk = row // h - k0
-        t = float(row - (k0 + kk) * h)
-        fy = t * inv_h
-        ct = 0.5 * t * (h - t) * inv_h
-        wy = float(row)
-        for s in range(spans[row - r0]):
-            c0 = span_lo[row - r0, s]
-            c1 = span_hi[row - r0, s]
-            col_cell = c0 // h
-            local = c0 - col_cell * h
+    # Cell by cell (a convex face has one span per row): the cell's interpolant is
+    # computed once, as polynomials in the row's fraction u of the cell's height, and a
+    # good cell's pixels are written by a branch-free loop per row.
+    for kk in range(ncell):
+        if cell_lo[kk] > cell_hi[kk]:
+            continue
+        top = (k0 + kk) * h
+        ra = max(r0, top)
+        rb = min(r1, top + h - 1)
+        for col_cell in range(cell_lo[kk], cell_hi[kk] + 1):
             i = col_cell - i0
-            have_prev = False
+            base = col_cell * h
             ok = _UNSET
-            ax = ay = bx = by = cx2 = cy2 = 0.0
-            for col in range(c0, c1 + 1):
-                if local == h:
-                    local = 0
-                    i += 1
-                    ok = _UNSET
+            ax0 = ax1 = ax2 = ay0 = ay1 = ay2 = 0.0
+            bx0 = bx1 = bx2 = by0 = by1 = by2 = 0.0
+            cx0 = cx1 = cy0 = cy1 = 0.0
+            slope2 = 0.0
+            for row in range(ra, rb + 1):
+                if spans[row - r0] == 0:
+                    continue
+                c_lo = max(span_lo[row - r0, 0], base)
+                c_hi = min(span_hi[row - r0, 0], base + h - 1)
+                if c_lo > c_hi:
+                    continue
                 if ok == _UNSET:
                     ok = cell[kk, i]
-                    if ok == _UNSET or ok == _NEAR_VERTEX:
-                        if not (
-                            state[kk, i] == _GOOD
-                            and state[kk, i + 1] == _GOOD
-                            and state[kk + 1, i] == _GOOD
-                            and state[kk + 1, i + 1] == _GOOD
-                        ):
-                            ok = _BAD
-                        elif ok == _NEAR_VERTEX or _cell_error(L, kk, i, h) > budget:
-                            ok = _ROUGH
-                        else:
-                            ok = _GOOD
-                        cell[kk, i] = ok
+                    if not (
+                        state[kk, i] == _GOOD
+                        and state[kk, i + 1] == _GOOD
+                        and state[kk + 1, i] == _GOOD
+                        and state[kk + 1, i + 1] == _GOOD
+                    ):
+                        ok = _BAD
+                    elif ok == _NEAR_VERTEX or _cell_error(L, kk, i, h) > budget:
+                        ok = _ROUGH
+                    else:
+                        ok = _GOOD
                     if ok != _BAD:
-                        # The interpolant on this row of the cell, a0 + s (a1 + s a2).
-                        zlx = L[kk, i, _GX] + fy * (L[kk + 1, i, _GX] - L[kk, i, _GX]) - ct * (
-                            L[kk + 1, i, _GYX] - L[kk, i, _GYX]
-                        )
-                        zly = L[kk, i, _GY] + fy * (L[kk + 1, i, _GY] - L[kk, i, _GY]) - ct * (
-                            L[kk + 1, i, _GYY] - L[kk, i, _GYY]
-                        )
-                        zrx = (
-                            L[kk, i + 1, _GX]
-                            + fy * (L[kk + 1, i + 1, _GX] - L[kk, i + 1, _GX])
-                            - ct * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
-                        )
-                        zry = (
-                            L[kk, i + 1, _GY]
-                            + fy * (L[kk + 1, i + 1, _GY] - L[kk, i + 1, _GY])
-                            - ct * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
-                        )
-                        gxx = (
-                            (1.0 - fy) * (L[kk, i + 1, _GXX] - L[kk, i, _GXX])
-                            + fy * (L[kk + 1, i + 1, _GXX] - L[kk + 1, i, _GXX])
-                        ) * inv_h
-                        gxy = (
-                            (1.0 - fy) * (L[kk, i + 1, _GXY] - L[kk, i, _GXY])
-                            + fy * (L[kk + 1, i + 1, _GXY] - L[kk + 1, i, _GXY])
-                        ) * inv_h
-                        ax = zlx
-                        ay = zly
-                        bx = (zrx - zlx) * inv_h - 0.5 * h * gxx
-                        by = (zry - zly) * inv_h - 0.5 * h * gxy
-                        cx2 = 0.5 * gxx
-                        cy2 = 0.5 * gxy
-                if ok != _BAD:
-                    sl = float(local)
-                    zx = ax + sl * (bx + sl * cx2)
-                    zy = ay + sl * (by + sl * cy2)
-                accepted = False
-                if ok == _ROUGH:
-                    # A rough cell's interpolant is often better than its error bound:
-                    # take it where the forward residual, mapped back through the largest
-                    # inverse derivative at the cell's corners, meets the budget (values
-                    # only: about 40% of a Newton evaluation).
-                    check = _three_point_core(P, n, p, zx, zy, False)
-                    if check[6] >= NEAR_EDGE * s_scale:
-                        ex = float(col) - check[0]
-                        ey = wy - check[1]
-                        slope2 = 0.0
+                        # Left and right edges: value + u e1 + u^2 e2 (the quadratic
+                        # correction from the y derivatives); d/dx: d0 + u d1.
+                        ax0 = L[kk, i, _GX]
+                        ay0 = L[kk, i, _GY]
+                        ax2 = hh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
+                        ay2 = hh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
+                        ax1 = L[kk + 1, i, _GX] - ax0 - ax2
+                        ay1 = L[kk + 1, i, _GY] - ay0 - ay2
+                        rx0 = L[kk, i + 1, _GX]
+                        ry0 = L[kk, i + 1, _GY]
+                        rx2 = hh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
+                        ry2 = hh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
+                        rx1 = L[kk + 1, i + 1, _GX] - rx0 - rx2
+                        ry1 = L[kk + 1, i + 1, _GY] - ry0 - ry2
+                        gx0 = (L[kk, i + 1, _GXX] - L[kk, i, _GXX]) * inv_h
+                        gy0 = (L[kk, i + 1, _GXY] - L[kk, i, _GXY]) * inv_h
+                        gx1 = (L[kk + 1, i + 1, _GXX] - L[kk + 1, i, _GXX]) * inv_h - gx0
+                        gy1 = (L[kk + 1, i + 1, _GXY] - L[kk + 1, i, _GXY]) * inv_h - gy0
+                        # Along the row: a + s (b + s c), b = (right - left) / h - h g / 2.
+                        bx0 = (rx0 - ax0) * inv_h - hh * gx0
+                        by0 = (ry0 - ay0) * inv_h - hh * gy0
+                        bx1 = (rx1 - ax1) * inv_h - hh * gx1
+                        by1 = (ry1 - ay1) * inv_h - hh * gy1
+                        bx2 = (rx2 - ax2) * inv_h
+                        by2 = (ry2 - ay2) * inv_h
+                        cx0 = 0.5 * gx0
+                        cy0 = 0.5 * gy0
+                        cx1 = 0.5 * gx1
+                        cy1 = 0.5 * gy1
+                    if ok == _ROUGH:
+                        # The largest inverse derivative at the corners (squared).
                         for cj in (kk, kk + 1):
                             for ci in (i, i + 1):
-                                slope2 = max(slope2, L[cj, ci, _GXX] ** 2 + L[cj, ci, _GXY] ** 2
-                                             + L[cj, ci, _GYX] ** 2 + L[cj, ci, _GYY] ** 2)
-                        accepted = (ex * ex + ey * ey) * slope2 <= budget * budget
-                if ok != _GOOD and not accepted:
-                    wx = float(col)
-                    # Starts, best first: the interpolant (corners good), the previous
-                    # pixel of the span (first order), the nearest good corner (first
-                    # order), the reverse map; the next one is tried while Newton fails.
-                    best_res = math.inf
-                    bzx, bzy, bsteps = zx, zy, 0
-                    bfz_re = bfz_im = bfzb_re = bfzb_im = 0.0
-                    bhave = False
-                    count += 1
-                    for attempt in range(4):
-                        if attempt == 0:
-                            if ok == _BAD:
-                                continue
-                            qx, qy = zx, zy
-                        elif attempt == 1:
-                            if not have_prev:
-                                continue
-                            dx, dy, okj = _inverse_step(
-                                pfz_re, pfz_im, pfzb_re, pfzb_im, wx - px, 0.0
+                                slope2 = max(
+                                    slope2,
+                                    L[cj, ci, _GXX] ** 2 + L[cj, ci, _GXY] ** 2
+                                    + L[cj, ci, _GYX] ** 2 + L[cj, ci, _GYY] ** 2,
+                                )
+                u = (row - top) * inv_h
+                ax = ax0 + u * (ax1 + u * ax2)
+                ay = ay0 + u * (ay1 + u * ay2)
+                bx = bx0 + u * (bx1 + u * bx2)
+                by = by0 + u * (by1 + u * by2)
+                cx2 = cx0 + u * cx1
+                cy2 = cy0 + u * cy1
+                if ok == _GOOD:
+                    for c in range(c_lo, c_hi + 1):
+                        sl = float(c - base)
+                        source_map[row, c, 0] = ax + sl * (bx + sl * cx2)
+                        source_map[row, c, 1] = ay + sl * (by + sl * cy2)
+                        covered[row, c] = 1
+                    continue
+                wy = float(row)
+                have_prev = False
+                for c in range(c_lo, c_hi + 1):
+                    wx = float(c)
+                    zx = zy = 0.0
+                    accepted = False
+                    if ok == _ROUGH:
+                        sl = float(c - base)
+                        zx = ax + sl * (bx + sl * cx2)
+                        zy = ay + sl * (by + sl * cy2)
+                        # A rough cell's interpolant is often better than its error
+                        # bound: take it where the forward residual, mapped back through
+                        # the largest inverse derivative at the cell's corners, meets the
+                        # budget (values only: about 40% of a Newton evaluation).
+                        check = _three_point_core(P, n, p, zx, zy, False)
+                        if check[6] >= NEAR_EDGE * s_scale:
+                            ex = wx - check[0]
+                            ey = wy - check[1]
+                            accepted = (ex * ex + ey * ey) * slope2 <= budget * budget
+                    if not accepted:
+                        # Starts, best first: the interpolant (corners good), the previous
+                        # pixel of the row (first order), the nearest good corner (first
+                        # order), the reverse map; the next one is tried while Newton fails.
+                        best_res = math.inf
+                        bzx, bzy, bsteps = zx, zy, 0
+                        bfz_re = bfz_im = bfzb_re = bfzb_im = 0.0
+                        bhave = False
+                        count += 1
+                        for attempt in range(4):
+                            if attempt == 0:
+                                if ok == _BAD:
+                                    continue
+                                qx, qy = zx, zy
+                            elif attempt == 1:
+                                if not have_prev:
+                                    continue
+                                dx, dy, okj = _inverse_step(
+                                    pfz_re, pfz_im, pfzb_re, pfzb_im, wx - px, 0.0
+                                )
+                                qx = prx + (dx if okj else 0.0)
+                                qy = pry + (dy if okj else 0.0)
+                            elif attempt == 2:
+                                near = -1.0
+                                for cj in (kk, kk + 1):
+                                    for ci in (i, i + 1):
+                                        if state[cj, ci] == _GOOD:
+                                            ddx = wx - (i0 + ci) * h
+                                            ddy = wy - (k0 + cj) * h
+                                            d2 = ddx * ddx + ddy * ddy
+                                            if near < 0 or d2 < near:
+                                                near = d2
+                                                qx = (
+                                                    L[cj, ci, _GX]
+                                                    + ddx * L[cj, ci, _GXX]
+                                                    + ddy * L[cj, ci, _GYX]
+                                                )
+                                                qy = (
+                                                    L[cj, ci, _GY]
+                                                    + ddx * L[cj, ci, _GXY]
+                                                    + ddy * L[cj, ci, _GYY]
+                                                )
+                                if near < 0:
+                                    continue
+                            else:
+                                qx, qy = _reverse_start(
+                                    Q, n, wx, wy, t_scale, tcx, tcy, scx, scy
+                                )
+                            out = _invert_point(
+                                P, n, p, wx, wy, qx, qy, tol, max_iter, s_scale, scx, scy,
+                                TRUST,
                             )
-                            qx = prx + (dx if okj else 0.0)
-                            qy = pry + (dy if okj else 0.0)
-                        elif attempt == 2:
-                            near = -1.0
-                            for cj in (kk, kk + 1):
-                                for ci in (i, i + 1):
-                                    if state[cj, ci] == _GOOD:
-                                        ddx = wx - (i0 + ci) * h
-                                        ddy = wy - (k0 + cj) * h
-                                        d2 = ddx * ddx + ddy * ddy
-                                        if near < 0 or d2 < near:
-                                            near = d2
-                                            qx = (
-                                                L[cj, ci, _GX]
-                                                + ddx * L[cj, ci, _GXX]
-                                                + ddy * L[cj, ci, _GYX]
-                                            )
-                                            qy = (
-                                                L[cj, ci, _GY]
-                                                + ddx * L[cj, ci, _GXY]
-                                                + ddy * L[cj, ci, _GYY]
-                                            )
-                            if near < 0:
-                                continue
+                            iter_sum += out[3]
+                            if out[2] < best_res:
+                                best_res = out[2]
+                                bzx, bzy, bsteps = out[0], out[1], out[3]
+                                bfz_re, bfz_im, bfzb_re, bfzb_im = (
+                                    out[4], out[5], out[6], out[7]
+                                )
+                                bhave = out[8]
+                            if best_res <= tol:
+                                break
+                        iter_max = max(iter_max, bsteps)
+                        zx, zy, res = bzx, bzy, best_res
+                        if not res <= tol:
+                            # A face the lattice path cannot follow (its map is far from
+                            # injective): render it pixel by pixel from the start instead.
+                            return False
+                        if bhave:
+                            have_prev = True
+                            px = wx
+                            prx, pry = zx, zy
+                            pfz_re, pfz_im, pfzb_re, pfzb_im = bfz_re, bfz_im, bfzb_re, bfzb_im
                         else:
-                            qx, qy = _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy)
-                        out = _invert_point(
-                            P, n, p, wx, wy, qx, qy, tol, max_iter, s_scale, scx, scy, TRUST
-                        )
-                        iter_sum += out[3]
-                        if out[2] < best_res:
-                            best_res = out[2]
-                            bzx, bzy, bsteps = out[0], out[1], out[3]
-                            bfz_re, bfz_im, bfzb_re, bfzb_im = out[4], out[5], out[6], out[7]
-                            bhave = out[8]
-                        if best_res <= tol:
-                            break
-                    iter_max = max(iter_max, bsteps)
-                    zx, zy, res = bzx, bzy, best_res
-                    if not res <= tol:
-                        # A face the lattice path cannot follow (its map is far from
-                        # injective): render it pixel by pixel from the start instead.
-                        return False
-                    if math.isfinite(res) and bhave:
-                        have_prev = True
-                        px = wx
-                        prx, pry = zx, zy
-                        pfz_re, pfz_im, pfzb_re, pfzb_im = bfz_re, bfz_im, bfzb_re, bfzb_im
-                    else:
-                        have_prev = False
-                        if not math.isfinite(res):
-                            zx, zy = scx, scy
-                source_map[row, col, 0] = zx
-                source_map[row, col, 1] = zy
-                covered[row, col] = 1
-                local += 1
+                            have_prev = False
+                    source_map[row, c, 0] = zx
+                    source_map[row, c, 1] = zy
+                    covered[row, c] = 1
     stats[0] = count
     stats[1] = iter_sum
     stats[2] = iter_max
