@@ -6,6 +6,15 @@ module (``energy``, ``render``) are not re-exported here, so that ``retarget.ene
 ``retarget.render`` stay the modules.
 """
 
+import os as _os
+
+# The renderer's numba kernels (OpenMP threads) and OpenCV (its own pthread pool) take
+# turns on the same cores. OpenMP's default of spinning after a parallel region keeps
+# those cores busy while the cv2.remap that follows runs (1 MP: 5.8 -> 3.4 ms median with
+# passive waiting), so wait passively unless the caller chose a policy. libgomp reads it
+# when numba first loads it, at the first render, after this import.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 from retarget.constraints import (
     Constraints,
     fixed_boundary,

@@ -824,6 +824,9 @@ def _render_face_lattice(
             span_lo[row - r0, s] = int(c0)
             span_hi[row - r0, s] = int(c1)
             s += 1
+            # Every pixel of a span is written below (or by _render_face, same spans):
+            # marking the span at once is a memset, not a byte store per pixel.
+            covered[row, int(c0):int(c1) + 1] = 1
             kk = row // h - k0
             cell_lo[kk] = min(cell_lo[kk], int(c0) // h)
             cell_hi[kk] = max(cell_hi[kk], int(c1) // h)
@@ -993,7 +996,6 @@ def _render_face_lattice(
                         sl = float(c - base)
                         source_map[row, c, 0] = ax + sl * (bx + sl * cx2)
                         source_map[row, c, 1] = ay + sl * (by + sl * cy2)
-                        covered[row, c] = 1
                     continue
                 wy = float(row)
                 have_prev = False
@@ -1091,7 +1093,6 @@ def _render_face_lattice(
                             have_prev = False
                     source_map[row, c, 0] = zx
                     source_map[row, c, 1] = zy
-                    covered[row, c] = 1
     stats[0] = count
     stats[1] = iter_sum
     stats[2] = iter_max

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import subprocess
 import sys
 import warnings
@@ -391,3 +392,15 @@ def test_draw_mesh(cat, mesh):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         draw_mesh(cat, mesh.vertices, mesh.faces, color=(0, 255, 0), thickness=2)
+
+
+@pytest.mark.parametrize(("chosen", "expected"), [(None, "PASSIVE"), ("ACTIVE", "ACTIVE")])
+def test_import_sets_a_passive_openmp_wait_unless_the_caller_chose(chosen, expected):
+    # Spinning OpenMP threads (numba's kernels) would hold the cores during cv2.remap.
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if chosen is not None:
+        env["OMP_WAIT_POLICY"] = chosen
+    code = "import os, retarget; print(os.environ['OMP_WAIT_POLICY'])"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == expected
