@@ -30,6 +30,7 @@ re-solve with new targets (interactive dragging): :meth:`ConformalSolver.solve`.
 from __future__ import annotations
 
 import hashlib
+import math
 import threading
 from collections import OrderedDict
 
@@ -46,9 +47,10 @@ __all__ = ["ConformalSolver", "solve_conformal"]
 
 #: Relative residual above which a solve is reported as singular.
 RESIDUAL_TOLERANCE = 1e-8
-#: Smallest pivot of the sparse LU, relative to the largest, before the system counts as
-#: singular (for the Hermitian positive definite case the pivots bound the spectrum).
-PIVOT_TOLERANCE = 1e-12
+#: Largest growth ``|K^-1 b| |K| / |b|`` (max norms) of a fixed pseudo-random right-hand
+#: side ``b``, a lower bound of the condition number of ``K``, before the system counts as
+#: singular. Well-posed problems measure 1e3-1e8; a singular one, 1e15 and more.
+CONDITION_LIMIT = 1e12
 #: KKT sparsity patterns whose fill-reducing ordering is kept for reuse (a batch or a
 #: service sees the same mesh and border pattern for every image of one size).
 ORDERING_CACHE_SIZE = 16
@@ -355,11 +357,18 @@ class _EliminatedKKT:
         self.size = size
         self.row_count = rows.shape[0]
         self._order: NDArray[np.intp] | None = None  # a reused symmetric ordering
-        q_free = quadratic[self.free]
-        self.q_ff = q_free[:, self.free].tocsc()
-        self.q_fa = q_free[:, fixed].tocsc()
-        self.g_f = rows[:, self.free].tocsr()
-        self.g_a = rows[:, fixed].tocsr()
+        if fixed.size:
+            q_free = quadratic[self.free]
+            self.q_ff = q_free[:, self.free].tocsc()
+            self.q_fa = q_free[:, fixed].tocsc()
+            self.g_f = rows[:, self.free].tocsr()
+            self.g_a = rows[:, fixed].tocsr()
+        else:
+            # Nothing to eliminate (the sliding border): no fancy-indexing copies.
+            self.q_ff = quadratic.tocsc()
+            self.q_fa = sp.csc_matrix((size, 0), dtype=quadratic.dtype)
+            self.g_f = rows.tocsr()
+            self.g_a = sp.csr_matrix((self.row_count, 0), dtype=rows.dtype)
         if self.row_count:
             empty_rows = np.flatnonzero(np.diff(self.g_f.indptr) == 0)
             if empty_rows.size:
@@ -367,20 +376,23 @@ class _EliminatedKKT:
                     "constraints must be independent: an in-face point constraint involves "
                     "only vertices (or coordinates) fixed by other constraints"
                 )
-            system = sp.bmat([[self.q_ff, self.g_f.conj().T], [self.g_f, None]], format="csc")
+            # Canonical (sorted, no duplicates): the pattern key and _kkt_matrix rely on it.
+            self.q_ff.sum_duplicates()
+            self.g_f.sum_duplicates()
+            self._key = _pattern_key(self.q_ff, self.g_f)
+            known = _cached_ordering(self._key)
             # Indefinite: threshold pivoting (a diagonal pivot is kept while it is at least
             # 1 % of its column's largest entry) with COLAMD. On a 3,000-unknown border
             # sliding problem this fills 2.4 times less and factorises 6 times faster than
             # minimum degree on A^T + A with full partial pivoting.
             options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01}
-            system.sort_indices()
-            known = _cached_ordering(system)
             if known is not None:
-                # The ordering of an earlier system with this pattern: factorise the
-                # symmetrically permuted matrix in its natural order (COLAMD itself is a
-                # quarter of the factorisation time).
-                self._order = known
+                # The ordering of an earlier system with this pattern: assemble the
+                # symmetrically permuted matrix and factorise it in its natural order
+                # (COLAMD itself is a quarter of the factorisation time).
+                self._order = known[0]
                 options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01}
+            system = _kkt_matrix(self.q_ff, self.g_f, None if known is None else known[1])
         else:
             system = self.q_ff
             options = {
@@ -388,10 +400,10 @@ class _EliminatedKKT:
                 "diag_pivot_thresh": 0.0,
                 "options": {"SymmetricMode": True},
             }
+        # The matrix as factorised: permuted by self._order when that is set.
         self.system = system
         self.system_norm = float(abs(system).sum(axis=1).max()) if system.nnz else 1.0
-        factorised = system if self._order is None else (
-            system[self._order][:, self._order].tocsc())
+        factorised = system
         try:
             self.factor = spla.splu(factorised, **options)
         except RuntimeError as error:
@@ -400,9 +412,13 @@ class _EliminatedKKT:
                 "are independent and pin a similarity"
             ) from None
         if self.row_count and self._order is None:
-            _remember_ordering(system, self.factor.perm_c)
-        pivots = np.abs(self.factor.U.diagonal())
-        if pivots.size and pivots.min() <= PIVOT_TOLERANCE * pivots.max():
+            _remember_ordering(self._key, self.factor.perm_c)
+        # A nearly zero pivot shows as a huge solution for a generic right-hand side: one
+        # solve, where reading the pivots (U's diagonal) would copy all of U (1.5 ms of a
+        # 10 ms factorisation at 1 MP).
+        if system.shape[0] and _condition_probe(self.factor, system) > (
+            CONDITION_LIMIT / self.system_norm
+        ):
             raise ValueError(
                 "the constrained system is singular (a vanishing pivot): check that the "
                 "constraints are independent (e.g. not more points in one face than it has "
@@ -438,57 +454,96 @@ class _EliminatedKKT:
         if rhs.size == 0:
             return rhs.copy()
         order = self._order
-        permuted = rhs if order is None else rhs[order]
+        if order is not None:
+            rhs = rhs[order]  # the factorised system's unknown order
         if np.iscomplexobj(rhs) and not np.iscomplexobj(self.system.dtype.type(0)):
-            solved = self.factor.solve(np.ascontiguousarray(permuted.real)) + (
-                1j * self.factor.solve(np.ascontiguousarray(permuted.imag)))
+            solved = self.factor.solve(np.ascontiguousarray(rhs.real)) + (
+                1j * self.factor.solve(np.ascontiguousarray(rhs.imag)))
         else:
-            solved = self.factor.solve(permuted)
-        if order is None:
-            y = solved
-        else:
-            y = np.empty_like(solved)
-            y[order] = solved
-        residual = self.system @ y - rhs
-        scale = self.system_norm * np.abs(y).max(initial=0.0) + np.abs(rhs).max(initial=0.0)
-        if not np.all(np.isfinite(y)) or np.abs(residual).max() > RESIDUAL_TOLERANCE * max(
+            solved = self.factor.solve(rhs)
+        residual = self.system @ solved - rhs
+        scale = self.system_norm * np.abs(solved).max(initial=0.0) + np.abs(rhs).max(
+            initial=0.0)
+        if not np.all(np.isfinite(solved)) or np.abs(residual).max() > RESIDUAL_TOLERANCE * max(
             scale, np.finfo(float).tiny
         ):
             raise ValueError(
                 "the constrained system is singular or too ill-conditioned: check that the "
                 "constraints are independent and pin a similarity"
             )
+        if order is None:
+            return solved
+        y = np.empty_like(solved)
+        y[order] = solved
         return y
 
 
-_ORDERINGS: OrderedDict[bytes, NDArray[np.intp]] = OrderedDict()
+def _condition_probe(factor: spla.SuperLU, system: sp.csc_matrix) -> float:
+    """``|x| / |b|`` (max norms) for ``system x = b``, ``b`` fixed and generic; inf if not
+    finite. Times the norm of ``system``, a lower bound of its condition number."""
+    probe = np.random.default_rng(20261215).uniform(0.5, 1.5, system.shape[0])
+    probe[1::2] *= -1.0
+    solution = factor.solve(probe.astype(system.dtype))
+    growth = float(np.abs(solution).max() / np.abs(probe).max())
+    return growth if math.isfinite(growth) else math.inf
+
+
+def _kkt_matrix(
+    quadratic: sp.csc_matrix, rows: sp.csr_matrix, position: NDArray[np.intp] | None
+) -> sp.csc_matrix:
+    """``[[Q, G^H], [G, 0]]`` in CSC, its unknowns moved to ``position`` when given.
+
+    One vectorised COO assembly of the permuted matrix, without the block matrix and its
+    symmetric permutation as two more sparse copies. The blocks are disjoint and
+    ``quadratic`` and ``rows`` have no duplicates, so the COO is canonical as it is; its
+    two counting-sort conversions leave the CSC indices sorted, with no comparison sort.
+    """
+    n = quadratic.shape[0]
+    size = n + rows.shape[0]
+    q = quadratic.tocoo()
+    g = rows.tocoo()
+    row = np.concatenate([q.row, g.row + n, g.col])
+    col = np.concatenate([q.col, g.col, g.row + n])
+    data = np.concatenate([q.data, g.data, np.conj(g.data)])
+    if position is not None:
+        row = position[row]
+        col = position[col]
+    coo = sp.coo_matrix((data, (row, col)), shape=(size, size))
+    coo.has_canonical_format = True
+    return coo.tocsr().tocsc()
+
+
+_ORDERINGS: OrderedDict[bytes, tuple[NDArray[np.intp], NDArray[np.intp]]] = OrderedDict()
 _ORDERINGS_LOCK = threading.Lock()
 
 
-def _pattern_key(matrix: sp.csc_matrix) -> bytes:
-    """A digest of a CSC matrix's shape and sparsity pattern (sorted indices)."""
+def _pattern_key(*matrices: sp.csc_matrix | sp.csr_matrix) -> bytes:
+    """A digest of compressed sparse matrices' shapes and patterns (sorted indices)."""
     digest = hashlib.blake2b(digest_size=16)
-    digest.update(np.asarray(matrix.shape, dtype=np.int64).tobytes())
-    digest.update(np.ascontiguousarray(matrix.indptr, dtype=np.int64).tobytes())
-    digest.update(np.ascontiguousarray(matrix.indices, dtype=np.int64).tobytes())
+    for matrix in matrices:
+        digest.update(f"{matrix.format}{matrix.shape}{matrix.indices.dtype}".encode())
+        digest.update(np.ascontiguousarray(matrix.indptr).tobytes())
+        digest.update(np.ascontiguousarray(matrix.indices).tobytes())
     return digest.digest()
 
 
-def _cached_ordering(matrix: sp.csc_matrix) -> NDArray[np.intp] | None:
-    key = _pattern_key(matrix)
+def _cached_ordering(key: bytes) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
+    """``(order, position)`` of an earlier system with this pattern key, or None."""
     with _ORDERINGS_LOCK:
-        order = _ORDERINGS.get(key)
-        if order is not None:
+        known = _ORDERINGS.get(key)
+        if known is not None:
             _ORDERINGS.move_to_end(key)
-        return order
+        return known
 
 
-def _remember_ordering(matrix: sp.csc_matrix, perm_c: NDArray) -> None:
-    """Keep SuperLU's column ordering of ``matrix`` as a symmetric permutation."""
-    order = np.empty(perm_c.size, dtype=np.intp)
-    order[perm_c] = np.arange(perm_c.size)  # perm_c maps old to new positions
+def _remember_ordering(key: bytes, perm_c: NDArray) -> None:
+    """Keep SuperLU's column ordering as a symmetric permutation: ``order`` (new -> old
+    unknown) and ``position`` (old -> new, SuperLU's ``perm_c``)."""
+    position = np.asarray(perm_c, dtype=np.intp).copy()
+    order = np.empty(position.size, dtype=np.intp)
+    order[position] = np.arange(position.size)
     with _ORDERINGS_LOCK:
-        _ORDERINGS[_pattern_key(matrix)] = order
+        _ORDERINGS[key] = (order, position)
         while len(_ORDERINGS) > ORDERING_CACHE_SIZE:
             _ORDERINGS.popitem(last=False)
 
