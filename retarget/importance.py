@@ -42,6 +42,7 @@ __all__ = [
     "map_pixel_faces",
     "mean_importance_per_face",
     "working_image",
+    "working_shape",
 ]
 
 IMPORTANCE_METHODS: tuple[str, ...] = (
@@ -305,19 +306,27 @@ def face_weights(
     return floor + (1.0 - floor) * imp**gamma
 
 
+def working_shape(shape: tuple[int, ...], max_side: int | None) -> tuple[int, int]:
+    """``(rows, cols)`` of :func:`working_image` for an image of ``shape``, without it."""
+    rows, cols = (int(v) for v in shape[:2])
+    if max_side is None:
+        return rows, cols
+    if not isinstance(max_side, int | np.integer) or max_side < 16:
+        raise ValueError(f"max_side must be an integer >= 16 or None, got {max_side!r}")
+    factor = max(rows, cols) / max_side
+    if factor <= 1:
+        return rows, cols
+    return max(1, round(rows / factor)), max(1, round(cols / factor))
+
+
 def working_image(image: NDArray, max_side: int | None) -> tuple[NDArray, float]:
     """The image shrunk (INTER_AREA) so its long side is at most ``max_side``; and the
     factor from working to full resolution."""
-    if max_side is None:
+    rows, cols = working_shape(image.shape, max_side)
+    if (rows, cols) == image.shape[:2]:
         return image, 1.0
-    if not isinstance(max_side, int | np.integer) or max_side < 16:
-        raise ValueError(f"max_side must be an integer >= 16 or None, got {max_side!r}")
-    rows, cols = image.shape[:2]
-    factor = max(rows, cols) / max_side
-    if factor <= 1:
-        return image, 1.0
-    size = (max(1, round(cols / factor)), max(1, round(rows / factor)))
-    return cv2.resize(image, size, interpolation=cv2.INTER_AREA), factor
+    factor = max(image.shape[:2]) / max_side
+    return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_AREA), factor
 
 
 # ---------------------------------------------------------------------------- internals

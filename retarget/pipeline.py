@@ -44,6 +44,7 @@ from retarget.importance import (
     map_pixel_faces,
     mean_importance_per_face,
     working_image,
+    working_shape,
 )
 from retarget.mesh import MESH_KINDS, Mesh, regular_mesh
 from retarget.render import render
@@ -203,10 +204,8 @@ def retarget(
         raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
     timings: dict[str, float] = {}
 
-    tic = time.perf_counter()
     map_side = int(max(256, math.ceil(MAP_PIXELS_PER_CELL * max(rows, cols) / edge)))
-    small, _ = working_image(source, map_side)
-    resize_seconds = time.perf_counter() - tic
+    map_shape = working_shape(source.shape, map_side)
 
     def geometry() -> tuple[Mesh, Constraints, NDArray[np.intp], float]:
         """The mesh, the boundary constraints and the face of every importance-map pixel:
@@ -218,23 +217,25 @@ def retarget(
                                          coordinates)
         else:
             constraints = stretched_boundary(grid, float(out_width), float(out_height))
-        pixel_faces = map_pixel_faces(grid, small.shape[:2])
+        pixel_faces = map_pixel_faces(grid, map_shape)
         return grid, constraints, pixel_faces, time.perf_counter() - tic
 
     # With more than one thread, build the geometry (numpy, mostly holding the GIL) while
-    # the importance cues run (OpenCV, which releases it): about 10 ms of a 1 MP job.
-    # threads=1 (batch and service workers, one job per core) stays sequential.
+    # the image is shrunk and the importance cues run (OpenCV, which releases it): about
+    # 10 ms of a 1 MP job. threads=1 (batch and service workers, one job per core) stays
+    # sequential.
     overlap = threads is None or threads > 1
     with ThreadPoolExecutor(1, thread_name_prefix="retarget-geometry") if overlap else (
             contextlib.nullcontext()) as executor:
         pending = executor.submit(geometry) if executor is not None else None
         tic = time.perf_counter()
+        small, _ = working_image(source, map_side)
         layers = importance_layers(
             small, importance, user_map=importance_map, protect_mask=protect_mask,
             mode=importance_mode,
         )
         importance_small = layers.importance
-        timings["importance"] = resize_seconds + time.perf_counter() - tic
+        timings["importance"] = time.perf_counter() - tic
         grid, constraints, pixel_faces, geometry_seconds = (
             pending.result() if pending is not None else geometry())
 

@@ -11,6 +11,8 @@ from retarget.importance import (
     importance_map,
     map_pixel_faces,
     mean_importance_per_face,
+    working_image,
+    working_shape,
 )
 from retarget.mesh import face_areas, regular_mesh
 
@@ -162,3 +164,19 @@ def test_face_weights():
 def test_validation(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+@pytest.mark.parametrize(
+    "shape", [(866, 1155), (1155, 866), (300, 451), (100, 80), (3000, 4000, 3)]
+)
+@pytest.mark.parametrize("max_side", [None, 16, 256, 300, 4000])
+def test_working_shape_is_the_shape_of_the_working_image(shape, max_side):
+    """The pipeline sizes its geometry from working_shape before the image is shrunk."""
+    image = np.zeros(shape, dtype=np.uint8)
+    small, factor = working_image(image, max_side)
+    assert working_shape(shape, max_side) == small.shape[:2]
+    long_side = max(shape[:2])
+    if max_side is None or max_side >= long_side:
+        assert small.shape == shape and factor == 1.0
+    else:
+        assert max(small.shape[:2]) == max_side and factor == long_side / max_side
