@@ -36,6 +36,7 @@ __all__ = [
     "ImportanceLayers",
     "combine_user_map",
     "face_weights",
+    "fine_grained_saliency",
     "importance_at",
     "importance_layers",
     "importance_map",
@@ -430,7 +431,7 @@ def _normalised(values: NDArray) -> FloatMap:
 
 
 def _spectral_residual(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
-    ok, saliency = _saliency("spectral_residual").computeSaliency(bgr)
+    ok, saliency = _spectral_residual_saliency().computeSaliency(bgr)
     if not ok:
         return np.zeros(gray.shape, dtype=np.float32)
     smooth = cv2.GaussianBlur(saliency, (0, 0), max(1.0, 0.02 * max(gray.shape)))
@@ -438,12 +439,34 @@ def _spectral_residual(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> Float
 
 
 def _fine_grained(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
-    ok, saliency = _saliency("fine_grained").computeSaliency(bgr)
-    if not ok:
-        return np.zeros(gray.shape, dtype=np.float32)
+    saliency = fine_grained_saliency(gray)
     sigma = max(1.0, 0.01 * max(gray.shape))
-    smooth = cv2.GaussianBlur(saliency.astype(np.float32), (0, 0), sigma)
+    smooth = cv2.GaussianBlur(saliency, (0, 0), sigma)
     return _normalised(smooth)
+
+
+def fine_grained_saliency(gray: NDArray[np.uint8]) -> FloatMap:
+    """OpenCV's ``StaticSaliencyFineGrained`` map of a gray uint8 image, bit for bit.
+
+    Computed by :mod:`retarget._saliency` (numba, without the GIL): at 256 x 192 about a
+    tenth of OpenCV's time, and the GIL stays free for the mesh built meanwhile.
+
+    Parameters
+    ----------
+    gray : (rows, cols) uint8 array
+
+    Returns
+    -------
+    saliency : (rows, cols) float32 array
+        In [0, 1], multiples of 1/255, as ``computeSaliency`` returns them.
+    """
+    from retarget import _saliency
+
+    blurred = cv2.GaussianBlur(cv2.GaussianBlur(gray, (3, 3), 0), (3, 3), 0)
+    integral = cv2.integral(blurred, sdepth=cv2.CV_32F)
+    result = _saliency.fine_grained_bytes(blurred, integral, _saliency.NEIGHBOURHOODS)
+    # OpenCV converts its 8-bit map with a float32 scale of 1/255.
+    return result.astype(np.float32) * np.float32(1.0 / 255.0)
 
 
 #: Lab distance from the image's mean colour counted as full contrast at least.
@@ -502,16 +525,12 @@ def _faces(gray: NDArray[np.uint8]) -> FloatMap:
 _LOCAL = threading.local()
 
 
-def _saliency(kind: str):
+def _spectral_residual_saliency():
     # OpenCV algorithm objects are not safe to share between threads: one per thread.
-    key = f"saliency_{kind}"
-    obj = getattr(_LOCAL, key, None)
+    obj = getattr(_LOCAL, "spectral_residual", None)
     if obj is None:
-        if kind == "spectral_residual":
-            obj = cv2.saliency.StaticSaliencySpectralResidual_create()
-        else:
-            obj = cv2.saliency.StaticSaliencyFineGrained_create()
-        setattr(_LOCAL, key, obj)
+        obj = cv2.saliency.StaticSaliencySpectralResidual_create()
+        _LOCAL.spectral_residual = obj
     return obj
 
 

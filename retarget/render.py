@@ -230,7 +230,8 @@ def render(
 
 
 def warm_up() -> float:
-    """Compile (or load from the disk cache) the compiled engine with a tiny render.
+    """Compile (or load from the disk cache) the package's numba kernels with tiny calls:
+    the compiled engine and the fine-grained saliency of :mod:`retarget.importance`.
 
     A service calls it once at startup so no request pays the JIT cost.
 
@@ -252,6 +253,9 @@ def warm_up() -> float:
             image, mesh, deformed, (9, 11), family, "bilinear", "fast", 4, None, 50, 1,
             engine="compiled",
         )
+    from retarget.importance import fine_grained_saliency
+
+    fine_grained_saliency(image)
     return time.perf_counter() - start
 
 

@@ -8,6 +8,7 @@ from skimage import data
 from retarget.importance import (
     IMPORTANCE_METHODS,
     face_weights,
+    fine_grained_saliency,
     importance_map,
     map_pixel_faces,
     mean_importance_per_face,
@@ -180,3 +181,29 @@ def test_working_shape_is_the_shape_of_the_working_image(shape, max_side):
         assert small.shape == shape and factor == 1.0
     else:
         assert max(small.shape[:2]) == max_side and factor == long_side / max_side
+
+
+def _fine_grained_cases():
+    rng = np.random.default_rng(7)
+    for name in ("chelsea", "coffee", "astronaut", "camera", "coins", "moon", "text"):
+        image = getattr(data, name)()
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        for side in (256, 97):
+            small, _ = working_image(gray, side)
+            yield f"{name}-{side}", small
+    yield "noise", rng.integers(0, 256, (120, 170), dtype=np.uint8)
+    yield "disk", cv2.cvtColor(disk_scene()[0], cv2.COLOR_RGB2GRAY)
+    yield "flat", np.full((50, 60), 7, np.uint8)
+    yield "tiny", rng.integers(0, 256, (3, 4), dtype=np.uint8)
+    yield "one pixel", np.full((1, 1), 9, np.uint8)
+
+
+@pytest.mark.parametrize(("label", "gray"), list(_fine_grained_cases()))
+def test_fine_grained_saliency_is_opencvs_bit_for_bit(label, gray):
+    before = gray.copy()
+    ours = fine_grained_saliency(gray)
+    ok, reference = cv2.saliency.StaticSaliencyFineGrained_create().computeSaliency(
+        cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR))
+    assert ok and ours.dtype == reference.dtype == np.float32
+    assert np.array_equal(ours, reference), label
+    assert np.array_equal(gray, before)  # the input is not modified
