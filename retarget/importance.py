@@ -493,7 +493,10 @@ def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     g = gray.astype(np.float32)
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-    magnitude = cv2.magnitude(gx, gy)
+    # Not cv2.magnitude: its SIMD and scalar paths round differently (1 ulp), and which
+    # elements take which path varied between calls, so the same image gave maps that
+    # differed in the last bit (and a rare output pixel). numpy rounds every op the same.
+    magnitude = np.sqrt(gx * gx + gy * gy)
     # Spread edges over their neighbourhood: a cell is important if it holds structure.
     smooth = cv2.GaussianBlur(magnitude, (0, 0), max(1.0, 0.01 * max(gray.shape)))
     top = max(float(np.percentile(smooth, 99.0)), EDGE_SCALE)

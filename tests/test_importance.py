@@ -207,3 +207,15 @@ def test_fine_grained_saliency_is_opencvs_bit_for_bit(label, gray):
     assert ok and ours.dtype == reference.dtype == np.float32
     assert np.array_equal(ours, reference), label
     assert np.array_equal(gray, before)  # the input is not modified
+
+
+def test_the_same_image_gives_the_same_map_bit_for_bit():
+    """The service's worker and the library must agree to the last bit: OpenCV kernels
+    whose SIMD and scalar paths round differently (cv2.magnitude) gave maps that differed
+    in the last bit depending on what ran before."""
+    image = data.astronaut()
+    first = importance_map(image)
+    for _ in range(8):
+        cv2.cvtColor(image, cv2.COLOR_RGB2LAB)  # other OpenCV work in between
+        np.empty(np.random.default_rng().integers(1, 4096), np.uint8)
+        assert np.array_equal(importance_map(image), first)
