@@ -47,12 +47,15 @@ by, on which lattice points were seen to converge, so they stay per pixel). Face
 that are not convex or are far from an affine image of their source face
 (:data:`AFFINE_DEVIATION`; their maps can be far from injective, Newton's answer then
 depends on the start) take the per-pixel path. Otherwise, per face: (1) the spans of
-every row, as above; (2) the inverse ``g`` and its exact derivatives ``dg/dx``,
+every row, as above (a convex face has at most one per row), marked covered at once; (2)
+the inverse ``g`` and its exact derivatives ``dg/dx``,
 ``dg/dy`` (from the Jacobian) at the points ``(i h, j h)`` of the global lattice that
 are corners of a cell holding a covered pixel of the face; the face's own map is used
 (extended past the face where a corner lies outside it), so no interpolation crosses an
 edge, where the inverse has kinks; starts are second order from the previous two lattice
-points of the row (or column); (3) every covered pixel from its cell's interpolant:
+points of the row (or column); (3) cell by cell, every covered pixel from its cell's
+interpolant (computed once per cell, as polynomials in the row's fraction of the cell;
+a good cell's pixels are written by a branch-free loop per row):
 bilinear in the corner values plus the quadratic correction
 ``- (s (h - s) g_xx + t (h - t) g_yy) / 2`` with ``g_xx``, ``g_yy`` from the corner
 derivatives (linear in the other coordinate), exact for quadratic maps and continuous
