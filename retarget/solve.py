@@ -25,6 +25,11 @@ row), when it fixes that real unknown like a coordinate constraint.
 
 Because the solution is linear in the prescribed values, one factorisation serves every
 re-solve with new targets (interactive dragging): :meth:`ConformalSolver.solve`.
+
+Singular systems (constraints that do not pin the map, or that depend on each other) are
+reported as ``ValueError``: SuperLU raises on an exactly zero pivot, a nearly zero one
+shows as a huge solution for a fixed generic right-hand side (a lower bound of the
+condition number, against :data:`CONDITION_LIMIT`), and every solve checks its residual.
 """
 
 from __future__ import annotations
