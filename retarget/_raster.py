@@ -678,7 +678,7 @@ def _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy):
     return scx, scy
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _cell_error(L, j, i, h):
     """A-posteriori bound on the interpolation error in lattice cell ``(j, i)`` (notes)."""
     # Values against derivatives along the four edges: |dz - h (g_a + g_b) / 2| is
