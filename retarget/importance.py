@@ -459,9 +459,19 @@ def fine_grained_saliency(gray: NDArray[np.uint8]) -> FloatMap:
     -------
     saliency : (rows, cols) float32 array
         In [0, 1], multiples of 1/255, as ``computeSaliency`` returns them.
+
+    Raises
+    ------
+    ValueError
+        If ``gray`` is not a non-empty 2-D uint8 array.
     """
     from retarget import _saliency
 
+    if not (isinstance(gray, np.ndarray) and gray.dtype == np.uint8 and gray.ndim == 2
+            and gray.size > 0):
+        got = (f"dtype {gray.dtype}, shape {gray.shape}" if isinstance(gray, np.ndarray)
+               else type(gray).__name__)
+        raise ValueError(f"gray must be a non-empty 2-D uint8 array, got {got}")
     blurred = cv2.GaussianBlur(cv2.GaussianBlur(gray, (3, 3), 0), (3, 3), 0)
     integral = cv2.integral(blurred, sdepth=cv2.CV_32F)
     result = _saliency.fine_grained_bytes(blurred, integral, _saliency.NEIGHBOURHOODS)

@@ -219,3 +219,10 @@ def test_the_same_image_gives_the_same_map_bit_for_bit():
         cv2.cvtColor(image, cv2.COLOR_RGB2LAB)  # other OpenCV work in between
         np.empty(np.random.default_rng().integers(1, 4096), np.uint8)
         assert np.array_equal(importance_map(image), first)
+
+
+@pytest.mark.parametrize("bad", [np.zeros((4, 5, 3), np.uint8), np.zeros((4, 5), np.float32),
+                                 np.zeros((0, 5), np.uint8), [[1, 2], [3, 4]]])
+def test_fine_grained_saliency_rejects_what_is_not_a_gray_image(bad):
+    with pytest.raises(ValueError, match="gray"):
+        fine_grained_saliency(bad)
