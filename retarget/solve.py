@@ -54,7 +54,8 @@ __all__ = ["ConformalSolver", "solve_conformal"]
 RESIDUAL_TOLERANCE = 1e-8
 #: Largest growth ``|K^-1 b| |K| / |b|`` (max norms) of a fixed pseudo-random right-hand
 #: side ``b``, a lower bound of the condition number of ``K``, before the system counts as
-#: singular. Well-posed problems measure 1e3-1e8; a singular one, 1e15 and more.
+#: singular. Over the solver, border and pipeline tests, well-posed systems measured at
+#: most 5e8 and the singular cases 4e16 and more.
 CONDITION_LIMIT = 1e12
 #: KKT sparsity patterns whose fill-reducing ordering is kept for reuse (a batch or a
 #: service sees the same mesh and border pattern for every image of one size).
@@ -408,9 +409,8 @@ class _EliminatedKKT:
         # The matrix as factorised: permuted by self._order when that is set.
         self.system = system
         self.system_norm = float(abs(system).sum(axis=1).max()) if system.nnz else 1.0
-        factorised = system
         try:
-            self.factor = spla.splu(factorised, **options)
+            self.factor = spla.splu(system, **options)
         except RuntimeError as error:
             raise ValueError(
                 f"the constrained system is singular ({error}): check that the constraints "
