@@ -6,11 +6,12 @@ it whatever they were given, so it trusts nothing:
 - the format is detected from the bytes (magic numbers), never from a filename or a
   content type; JPEG, PNG, WebP, TIFF and BMP are accepted, anything else raises
   `UnsupportedImageError`;
-- the dimensions are read from the file header by a small parser in this module
-  *before* any decoder runs, and an image over ``max_pixels`` or ``max_side`` raises
-  `ImageTooLargeError`, so a decompression bomb (a tiny file declaring a huge image)
-  costs microseconds and no memory; the size Pillow then reads from the same header is
-  checked against the same limits again before anything is decoded;
+- the dimensions are read from the file header by Pillow's format plugin, which reads
+  only the header until ``load()``, and an image over ``max_pixels`` or ``max_side``
+  raises `ImageTooLargeError` *before* any pixel is decoded, so a decompression bomb (a
+  tiny file declaring a huge image) costs well under a millisecond and no memory (WebP's
+  canvas is read here from the first chunk, since Pillow's plugin makes libwebp allocate
+  the canvas when it opens the file);
 - truncated or corrupt data raises `CorruptImageError`, whatever the decoder raised.
 
 All three are `ValueError` subclasses with a common base `ImageDecodeError`; the service
@@ -44,11 +45,12 @@ Libraries and threads
 Decoding uses Pillow: each format's plugin class is instantiated directly on an
 in-memory stream, which reads only the header until ``load()``; Pillow raises on
 truncated data, where OpenCV's ``imdecode`` would silently return a partly grey JPEG.
-Pillow cannot keep 16 bits of colour, so 16-bit RGB / RGBA / gray+alpha PNG and 16-bit
-colour TIFF are decoded by ``cv2.imdecode(..., IMREAD_UNCHANGED)`` instead (after the
-same header checks), converted from BGR to RGB and oriented here (OpenCV gets a copy of
-a TIFF with its orientation tag set to 1, as its TIFF reader would apply the tag too).
-OpenCV may log libpng / libtiff messages to stderr for such files when corrupt.
+Pillow cannot keep 16 bits of colour, so 16-bit RGB / RGBA / gray+alpha PNG are decoded
+by ``cv2.imdecode(..., IMREAD_UNCHANGED)`` (converted from BGR to RGB; OpenCV may log
+libpng messages to stderr for corrupt files) and 16-bit colour TIFF by ``tifffile``
+(with ``imagecodecs`` for LZW and the other codecs), after the same header checks, and
+oriented here: tifffile returns the page as stored, where OpenCV's TIFF reader would
+apply the orientation tag itself.
 Encoding uses ``cv2.imencode``, except TIFF, which Pillow writes (OpenCV writes RGBA
 without the ExtraSamples tag) unless 16-bit colour, which only OpenCV can write.
 
@@ -73,16 +75,17 @@ import io
 import os
 import secrets
 import struct
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import tifffile
 from PIL import (
     BmpImagePlugin,
     Image,
+    ImageFile,
     JpegImagePlugin,
     PngImagePlugin,
     TiffImagePlugin,
@@ -100,6 +103,8 @@ __all__ = [
     "encode_image",
     "media_type",
     "read_image",
+    "sniff_format",
+    "write_bytes_atomically",
     "write_image",
 ]
 
@@ -132,7 +137,6 @@ _PILLOW_PLUGINS: dict[str, Any] = {
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _TIFF_MAGICS = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
-_BMP_INFO_SIZES = (40, 52, 56, 64, 108, 124)
 _ORIENTATION_TAG = 0x0112
 
 
@@ -206,17 +210,6 @@ class DecodedImage:
         return _MEDIA_TYPES[self.format]
 
 
-@dataclass(frozen=True)
-class _Header:
-    format: str
-    width: int
-    height: int
-    bit_depth: int = 8  # PNG only; 8 elsewhere
-    color_type: int = -1  # PNG only
-    orientation: int = 1  # TIFF only: tag 274 of the first IFD
-    orientation_field: tuple[int, int, str] | None = None  # TIFF: (offset, size, byte order)
-
-
 # --------------------------------------------------------------------------------------
 # public API
 
@@ -260,16 +253,15 @@ def decode_image(
     buf = _as_bytes(data)
     _check_limit(max_pixels, "max_pixels")
     _check_limit(max_side, "max_side")
-    header = _read_header(buf)
-    _check_size(header.width, header.height, header.format, max_pixels, max_side)
+    fmt = _format_of(buf)
+    if fmt == "webp":
+        _check_size(*_webp_size(buf), fmt, max_pixels, max_side)
     try:
-        return _decode(buf, header, max_pixels, max_side)
+        return _decode(buf, fmt, max_pixels, max_side)
     except (ImageDecodeError, MemoryError):
         raise
     except Exception as exc:  # any decoder failure on untrusted bytes means corrupt data
-        raise CorruptImageError(
-            f"cannot decode {header.format} image: {type(exc).__name__}: {exc}"
-        ) from exc
+        raise CorruptImageError(f"cannot decode {fmt} image: {type(exc).__name__}: {exc}") from exc
 
 
 def encode_image(image: np.ndarray, format: str, *, quality: int | None = None) -> bytes:
@@ -405,8 +397,7 @@ def write_image(
                 f"supported format; use one of {', '.join(FORMATS)}"
             )
         format = suffix
-    payload = encode_image(image, format, quality=quality)
-    _atomic_write(target, payload)
+    write_bytes_atomically(target, encode_image(image, format, quality=quality))
 
 
 def media_type(format: str) -> str:
@@ -459,22 +450,41 @@ def _canonical_format(format: object) -> str:
 
 
 # --------------------------------------------------------------------------------------
-# header parsing: format and declared size, from the bytes alone
+# format and declared size, from the bytes alone
 
 
-def _read_header(data: bytes) -> _Header:
+def sniff_format(data: bytes) -> str | None:
+    """The format named by a file's first bytes (magic numbers), or None.
+
+    Parameters
+    ----------
+    data : bytes
+        The file, or at least its first 12 bytes.
+
+    Returns
+    -------
+    str or None
+        ``"jpeg"``, ``"png"``, ``"webp"``, ``"tiff"`` or ``"bmp"``; None for anything else.
+    """
+    if data.startswith(b"\xff\xd8\xff"):
+        return "jpeg"
+    if data.startswith(_PNG_SIGNATURE):
+        return "png"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "webp"
+    if data[:4] in _TIFF_MAGICS:
+        return "tiff"
+    if data.startswith(b"BM"):
+        return "bmp"
+    return None
+
+
+def _format_of(data: bytes) -> str:
+    fmt = sniff_format(data)
+    if fmt is not None:
+        return fmt
     if not data:
         raise CorruptImageError("data is empty (0 bytes): not an image")
-    if data.startswith(b"\xff\xd8\xff"):
-        return _jpeg_header(data)
-    if data.startswith(_PNG_SIGNATURE):
-        return _png_header(data)
-    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
-        return _webp_header(data)
-    if data[:4] in _TIFF_MAGICS:
-        return _tiff_header(data)
-    if data.startswith(b"BM"):
-        return _bmp_header(data)
     magics = (b"\xff\xd8\xff", _PNG_SIGNATURE, b"RIFF", *_TIFF_MAGICS)
     if len(data) < 12 and any(m.startswith(data[: len(m)]) for m in magics):
         raise CorruptImageError(f"data is truncated: {len(data)} bytes end inside a signature")
@@ -501,145 +511,47 @@ def _guess_format(data: bytes) -> str:
     return ""
 
 
-def _truncated(fmt: str) -> CorruptImageError:
-    return CorruptImageError(f"{fmt} data is truncated: the header is incomplete")
+def _webp_size(data: bytes) -> tuple[int, int]:
+    """The canvas of a WebP from its first chunk header.
 
-
-def _png_header(data: bytes) -> _Header:
-    if len(data) < 33:
-        raise _truncated("png")
-    length, ctype = struct.unpack(">I4s", data[8:16])
-    if ctype != b"IHDR" or length != 13:
-        raise CorruptImageError("png data is corrupt: the first chunk is not a valid IHDR")
-    (crc,) = struct.unpack(">I", data[29:33])
-    if zlib.crc32(data[12:29]) != crc:
-        raise CorruptImageError("png data is corrupt: IHDR checksum mismatch")
-    width, height, depth, color_type = struct.unpack(">IIBB", data[16:26])
-    return _Header("png", width, height, depth, color_type)
-
-
-_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-
-
-def _jpeg_header(data: bytes) -> _Header:
-    i, n = 2, len(data)
-    while True:
-        while i < n and data[i] != 0xFF:  # tolerate garbage between segments
-            i += 1
-        while i < n and data[i] == 0xFF:  # fill bytes
-            i += 1
-        if i >= n:
-            raise _truncated("jpeg")
-        marker = data[i]
-        i += 1
-        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # standalone markers
-            continue
-        if marker in (0xD9, 0xDA):
-            raise CorruptImageError("jpeg data is corrupt: no frame header (SOF) before scan")
-        if i + 2 > n:
-            raise _truncated("jpeg")
-        (length,) = struct.unpack(">H", data[i : i + 2])
-        if length < 2:
-            raise CorruptImageError("jpeg data is corrupt: bad segment length")
-        if marker in _SOF_MARKERS:
-            if i + 7 > n:
-                raise _truncated("jpeg")
-            height, width = struct.unpack(">HH", data[i + 3 : i + 7])
-            return _Header("jpeg", width, height)
-        i += length
-
-
-def _webp_header(data: bytes) -> _Header:
+    Read here because Pillow's WebP plugin creates libwebp's animation decoder, which
+    allocates the whole canvas, when it opens the file (it checks only Pillow's global
+    bomb threshold first, which this module does not use).
+    """
     if len(data) < 30:
-        raise _truncated("webp")
+        raise CorruptImageError("webp data is truncated: the header is incomplete")
     chunk = data[12:16]
-    if chunk == b"VP8 ":
-        if data[23:26] != b"\x9d\x01\x2a":
-            raise CorruptImageError("webp data is corrupt: bad VP8 start code")
+    if chunk == b"VP8 " and data[23:26] == b"\x9d\x01\x2a":
         width, height = struct.unpack("<HH", data[26:30])
-        return _Header("webp", width & 0x3FFF, height & 0x3FFF)
-    if chunk == b"VP8L":
-        if data[20] != 0x2F:
-            raise CorruptImageError("webp data is corrupt: bad VP8L signature")
+        return width & 0x3FFF, height & 0x3FFF
+    if chunk == b"VP8L" and data[20] == 0x2F:
         (bits,) = struct.unpack("<I", data[21:25])
-        return _Header("webp", (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1)
+        return (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1
     if chunk == b"VP8X":
-        width = int.from_bytes(data[24:27], "little") + 1
-        height = int.from_bytes(data[27:30], "little") + 1
-        return _Header("webp", width, height)
-    raise CorruptImageError(f"webp data is corrupt: unknown first chunk {chunk!r}")
+        return (int.from_bytes(data[24:27], "little") + 1,
+                int.from_bytes(data[27:30], "little") + 1)
+    raise CorruptImageError(f"webp data is corrupt: bad first chunk {chunk!r}")
 
 
-def _tiff_header(data: bytes) -> _Header:
-    e = "<" if data[:2] == b"II" else ">"
-    order = "little" if e == "<" else "big"
-    big = data[2:4] in (b"+\x00", b"\x00+")
-    n = len(data)
-    if big:
-        if n < 16:
-            raise _truncated("tiff")
-        (offset,) = struct.unpack(e + "Q", data[8:16])
-        count_fmt, count_size, entry_size, value_at = "Q", 8, 20, 12
-    else:
-        if n < 8:
-            raise _truncated("tiff")
-        (offset,) = struct.unpack(e + "I", data[4:8])
-        count_fmt, count_size, entry_size, value_at = "H", 2, 12, 8
-    if offset + count_size > n:
-        raise _truncated("tiff")
-    (count,) = struct.unpack(e + count_fmt, data[offset : offset + count_size])
-    start = offset + count_size
-    if start + count * entry_size > n:
-        raise _truncated("tiff")
-    values: dict[int, tuple[int, int]] = {}  # tag -> (value, offset of the value field)
-    for k in range(count):
-        pos = start + k * entry_size
-        tag, typ = struct.unpack(e + "HH", data[pos : pos + 4])
-        if tag in (256, 257, 274):
-            n_values = int.from_bytes(data[pos + 4 : pos + value_at], order)
-            if n_values != 1:
-                raise CorruptImageError(f"tiff data is corrupt: tag {tag} has {n_values} values")
-            size = {3: 2, 4: 4, 16: 8}.get(typ)
-            if size is None:
-                raise CorruptImageError(f"tiff data is corrupt: tag {tag} has type {typ}")
-            field = pos + value_at
-            values[tag] = (int.from_bytes(data[field : field + size], order), field)
-            if tag == 274:
-                orientation_field = (field, size, order)
-    if 256 not in values or 257 not in values:
-        raise CorruptImageError("tiff data is corrupt: no ImageWidth / ImageLength tag")
-    orientation = values.get(274, (1, 0))[0]
-    return _Header(
-        "tiff",
-        values[256][0],
-        values[257][0],
-        orientation=orientation if 1 <= orientation <= 8 else 1,
-        orientation_field=orientation_field if 274 in values else None,
-    )
+#: What Pillow's "not identified by this driver" means once the signature matched: the
+#: header gave no mode or no positive size.
+_NO_SIZE = {"jpeg": "jpeg data is corrupt: no frame header (SOF) with a size before the scan"}
 
 
-def _tiff_upright_tag(data: bytes, header: _Header) -> bytes:
-    """A copy of a TIFF with orientation tag 1, for decoders that would apply it."""
-    if header.orientation_field is None:
-        return data
-    field, size, order = header.orientation_field
-    patched = bytearray(data)
-    patched[field : field + size] = (1).to_bytes(size, order)
-    return bytes(patched)
-
-
-def _bmp_header(data: bytes) -> _Header:
-    if len(data) < 26:
-        raise _truncated("bmp")
-    (info_size,) = struct.unpack("<I", data[14:18])
-    if info_size == 12:
-        width, height = struct.unpack("<HH", data[18:22])
-    elif info_size in _BMP_INFO_SIZES:
-        width, height = struct.unpack("<ii", data[18:26])
-        height = abs(height)  # negative height: rows stored top-down
-    else:
-        raise UnsupportedImageError(f"unsupported BMP header of {info_size} bytes")
-    return _Header("bmp", width, height)
+def _open(data: bytes, fmt: str) -> ImageFile.ImageFile:
+    """The format's Pillow plugin on the bytes: it reads the header only, until ``load()``."""
+    try:
+        return _PILLOW_PLUGINS[fmt](io.BytesIO(data))
+    except Exception as exc:
+        if "unknown pixel mode" in str(exc) or "unsupported" in str(exc).lower():
+            # a valid file with a layout Pillow has no mode for (e.g. 16-bit gray + alpha
+            # TIFF, which OpenCV would silently reduce to 8-bit gray)
+            raise UnsupportedImageError(f"unsupported {fmt} pixel layout: {exc}") from exc
+        if str(exc) == "not identified by this driver":
+            raise CorruptImageError(
+                _NO_SIZE.get(fmt, f"{fmt} header declares an empty image (no size)")
+            ) from exc
+        raise
 
 
 def _check_size(width: int, height: int, fmt: str, max_pixels: int, max_side: int) -> None:
@@ -661,28 +573,19 @@ def _check_size(width: int, height: int, fmt: str, max_pixels: int, max_side: in
 # decoding
 
 
-def _decode(data: bytes, header: _Header, max_pixels: int, max_side: int) -> DecodedImage:
-    fmt = header.format
-    try:
-        im = _PILLOW_PLUGINS[fmt](io.BytesIO(data))
-    except Exception as exc:
-        if "unknown pixel mode" in str(exc) or "unsupported" in str(exc).lower():
-            # a valid file with a layout Pillow has no mode for (e.g. 16-bit gray + alpha
-            # TIFF, which OpenCV would silently reduce to 8-bit gray)
-            raise UnsupportedImageError(f"unsupported {fmt} pixel layout: {exc}") from exc
-        raise
-    with im:
+def _decode(data: bytes, fmt: str, max_pixels: int, max_side: int) -> DecodedImage:
+    with _open(data, fmt) as im:
         width, height = im.size
-        _check_size(width, height, fmt, max_pixels, max_side)  # Pillow's view of the header
+        _check_size(width, height, fmt, max_pixels, max_side)  # before any pixel is decoded
         frames = _frame_count(im)
-        if _needs_opencv(im, header):
-            if fmt == "tiff":  # OpenCV's TIFF reader may apply the tag: neutralise it
-                pixels, mode = _decode_opencv(_tiff_upright_tag(data, header), header)
-                orientation = header.orientation
-            else:
-                pixels, mode = _decode_opencv(data, header)
-                mode = {4: "LA;16", 6: "RGBA;16"}.get(header.color_type, "RGB;16")
-                orientation = _orientation(_png_exif(data))
+        if fmt == "png" and _png_16bit_colour(data):
+            pixels = _decode_opencv(data, width, height)
+            mode = {4: "LA;16", 6: "RGBA;16"}.get(data[25], "RGB;16")
+            orientation = _orientation(_png_exif(data))
+        elif fmt == "tiff" and _tiff_16bit_colour(im):
+            # as stored: Pillow swaps its size for orientations 5 to 8
+            pixels, mode = _decode_tifffile(data, im.tag_v2[256], im.tag_v2[257])
+            orientation = _orientation(im.getexif())
         else:
             im.load()
             pixels, mode = _pillow_pixels(im), im.mode
@@ -712,48 +615,63 @@ def _frame_count(im: Image.Image) -> int:
         return 1
 
 
-def _needs_opencv(im: Image.Image, header: _Header) -> bool:
-    """16-bit colour, which Pillow would reduce to 8 bits."""
-    if header.format == "png":
-        return header.bit_depth == 16 and header.color_type in (2, 4, 6)
-    if header.format == "tiff":
-        bits = im.tag_v2.get(258, (1,))
-        bits = bits if isinstance(bits, tuple) else (bits,)
-        samples = im.tag_v2.get(277, 1)
-        photometric = im.tag_v2.get(262, 2)  # 0, 1: gray (+ extra samples); 2: RGB
-        return max(bits) == 16 and samples >= 2 and photometric in (0, 1, 2)
-    return False
+def _png_16bit_colour(data: bytes) -> bool:
+    """16-bit RGB, RGBA or gray + alpha, which Pillow would reduce to 8 bits.
+
+    Bytes 24 and 25 are the IHDR's bit depth and colour type (Pillow has checked the
+    chunk and its CRC).
+    """
+    return data[24] == 16 and data[25] in (2, 4, 6)
 
 
-def _decode_opencv(data: bytes, header: _Header) -> tuple[np.ndarray, str]:
-    width, height = header.width, header.height
+def _tiff_16bit_colour(im: Image.Image) -> bool:
+    """16-bit samples with two or more per pixel, which Pillow would reduce to 8 bits."""
+    bits = im.tag_v2.get(258, (1,))
+    bits = bits if isinstance(bits, tuple) else (bits,)
+    samples = im.tag_v2.get(277, 1)
+    photometric = im.tag_v2.get(262, 2)  # 0, 1: gray (+ extra samples); 2: RGB
+    return max(bits) == 16 and samples >= 2 and photometric in (0, 1, 2)
+
+
+def _decode_opencv(data: bytes, width: int, height: int) -> np.ndarray:
+    """A 16-bit colour PNG, as RGB / RGBA (gray + alpha expanded to RGBA)."""
     try:
         pixels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:
-        raise CorruptImageError(f"cannot decode {header.format} image: {exc}") from exc
+        raise CorruptImageError(f"cannot decode png image: {exc}") from exc
     if pixels is None:
-        raise CorruptImageError(f"cannot decode {header.format} image: truncated or corrupt data")
+        raise CorruptImageError("cannot decode png image: truncated or corrupt data")
+    _check_decoded(pixels, width, height)
+    if pixels.ndim == 2 or pixels.shape[2] == 1:  # should OpenCV reduce gray + alpha
+        return pixels.reshape(height, width)
+    return pixels[:, :, [2, 1, 0, 3][: pixels.shape[2]]]  # BGR(A) -> RGB(A)
+
+
+def _decode_tifffile(data: bytes, width: int, height: int) -> tuple[np.ndarray, str]:
+    """The first page of a 16-bit colour TIFF, as stored (tifffile ignores orientation)."""
+    with tifffile.TiffFile(io.BytesIO(data)) as tif:
+        page = tif.pages.first
+        pixels = page.asarray()
+        if page.planarconfig == tifffile.PLANARCONFIG.SEPARATE:
+            pixels = np.moveaxis(pixels, 0, -1)
+    _check_decoded(pixels, width, height)
+    if pixels.dtype != np.uint16:
+        raise UnsupportedImageError(f"unsupported sample type {pixels.dtype}")
+    channels = pixels.shape[2]
+    if channels == 2:  # gray + alpha
+        gray, alpha = pixels[:, :, 0], pixels[:, :, 1]
+        return np.dstack([gray, gray, gray, alpha]), "LA;16"
+    if channels in (3, 4):
+        return pixels, ("RGB;16", "RGBA;16")[channels - 3]
+    raise UnsupportedImageError(f"unsupported number of channels: {channels}")
+
+
+def _check_decoded(pixels: np.ndarray, width: int, height: int) -> None:
     if pixels.shape[:2] != (height, width):
         raise CorruptImageError(
             f"decoded size {pixels.shape[1]} x {pixels.shape[0]} differs from the header's "
             f"{width} x {height}"
         )
-    if pixels.dtype != np.uint16 and pixels.dtype != np.uint8:
-        raise UnsupportedImageError(f"unsupported sample type {pixels.dtype}")
-    suffix = ";16" if pixels.dtype == np.uint16 else ""
-    if pixels.ndim == 2:
-        return pixels, "I;16" if suffix else "L"
-    channels = pixels.shape[2]
-    if channels == 1:
-        return pixels[:, :, 0], "I;16" if suffix else "L"
-    if channels == 2:  # gray + alpha, should OpenCV ever return it
-        gray, alpha = pixels[:, :, 0], pixels[:, :, 1]
-        return np.dstack([gray, gray, gray, alpha]), "LA" + suffix
-    if channels == 3:
-        return pixels[:, :, ::-1], "RGB" + suffix
-    if channels == 4:
-        return pixels[:, :, [2, 1, 0, 3]], "RGBA" + suffix
-    raise UnsupportedImageError(f"unsupported number of channels: {channels}")
 
 
 _GRAY16_MODES = ("I;16", "I;16L", "I;16B", "I;16N")
@@ -922,7 +840,26 @@ def _encode_tiff_pillow(pixels: np.ndarray) -> bytes:
 # files
 
 
-def _atomic_write(target: Path, payload: bytes) -> None:
+def write_bytes_atomically(path: str | os.PathLike[str], payload: bytes) -> None:
+    """Write a file whole or not at all: a temporary file beside it, then a rename.
+
+    The temporary file is ``.NAME.XXXXXXXXXXXX.tmp`` in the target's folder; it is
+    fsynced, renamed over ``path``, and the folder fsynced so that the rename is durable.
+    On any error or interruption the temporary file is removed.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file to write; its folder must exist.
+    payload : bytes
+        The file's content.
+
+    Raises
+    ------
+    OSError
+        The file cannot be written.
+    """
+    target = Path(path)
     directory = target.parent
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
     while True:

@@ -13,7 +13,9 @@ megapixel photo thus pays for a quarter-megapixel analysis.
 
 from __future__ import annotations
 
+import math
 import os
+import re
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -42,6 +44,7 @@ __all__ = [
     "importance_map",
     "map_pixel_faces",
     "mean_importance_per_face",
+    "parse_importance_method",
     "working_image",
     "working_shape",
 ]
@@ -328,6 +331,57 @@ def working_image(image: NDArray, max_side: int | None) -> tuple[NDArray, float]
         return image, 1.0
     factor = max(image.shape[:2]) / max_side
     return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_AREA), factor
+
+
+def parse_importance_method(importance: str) -> str | dict[str, float]:
+    """The ``method`` of :func:`importance_map` from its text form.
+
+    The one parser of the syntax the command line and the service take: ``auto``,
+    ``none``, a cue name, or a weighted blend of cues such as ``contrast:0.7,edges:0.3``
+    (``=`` may replace ``:``; spaces are ignored).
+
+    Parameters
+    ----------
+    importance : str
+        The text.
+
+    Returns
+    -------
+    str or dict of str to float
+        A method name, or ``{cue: weight}`` with non-negative weights.
+
+    Raises
+    ------
+    ValueError
+        ``importance`` names no method, or a blend term is not ``CUE:WEIGHT`` with a
+        known cue and a finite weight >= 0.
+    """
+    if not isinstance(importance, str):
+        raise ValueError(f"importance must be a string, got {type(importance).__name__}")
+    names = ("auto", "none", *IMPORTANCE_METHODS)
+    if not re.search(r"[:=,]", importance):
+        method = importance.strip()
+        if method not in names:
+            raise ValueError(f"importance must be one of {', '.join(names)} or a blend like "
+                             f"'contrast:0.7,edges:0.3', got {importance!r}")
+        return method
+    weights: dict[str, float] = {}
+    for term in importance.split(","):
+        match = re.fullmatch(r"\s*(\w+)\s*[:=]\s*(\S+)\s*", term)
+        if not match:
+            raise ValueError(f"importance blend terms must be CUE:WEIGHT, got {term!r}")
+        name, text = match.groups()
+        if name not in IMPORTANCE_METHODS:
+            raise ValueError(f"importance blend cues must be in {', '.join(IMPORTANCE_METHODS)}"
+                             f", got {name!r}")
+        try:
+            weight = float(text)
+        except ValueError:
+            weight = math.nan
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"importance weights must be numbers >= 0, got {term.strip()!r}")
+        weights[name] = weight
+    return weights
 
 
 # ---------------------------------------------------------------------------- internals

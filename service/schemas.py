@@ -18,7 +18,6 @@ __all__ = [
     "DEFAULT_MESH",
     "IMAGE_MEDIA_TYPES",
     "IMPORTANCE_DESCRIPTION",
-    "IMPORTANCE_PATTERN",
     "OUTPUT_FORMATS",
     "Boundary",
     "Coordinates",
@@ -39,10 +38,6 @@ Coordinates = StrEnum("Coordinates", {family: family for family in FAMILIES})
 Coordinates.__doc__ = "Barycentric coordinate family inside each cell."
 DEFAULT_MESH = MeshKind("hexagon")
 DEFAULT_COORDINATES = Coordinates("mean_value")
-_CUE = "(?:" + "|".join(IMPORTANCE_METHODS) + ")"
-_TERM = rf"\s*{_CUE}\s*[:=]\s*(?:[0-9]+\.?[0-9]*|\.[0-9]+)\s*"
-#: ``importance``: a method name, or a blend of cues with non-negative weights.
-IMPORTANCE_PATTERN = rf"^(?:\s*(?:auto|none|{_CUE[3:-1]})\s*|{_TERM}(?:,{_TERM})*)$"
 IMPORTANCE_DESCRIPTION = (
     "Automatic importance: auto (the default blend), none (uniform: a plain resize unless "
     f"a map or mask is given), one of {', '.join(IMPORTANCE_METHODS)}, or a blend of "

@@ -75,8 +75,6 @@ def photos(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A live service: one worker process, queue 0 (a second concurrent job gets 503)."""
-    if not (ROOT / "service" / "app.py").exists():
-        pytest.skip("service/app.py does not exist yet: no service to test --server against")
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("RETARGET_")}
     env.update(RETARGET_WORKERS="1", RETARGET_QUEUE_SIZE="0", RETARGET_RETRY_AFTER="1",

@@ -303,15 +303,95 @@ def test_decompression_bombs_refused_fast_and_without_memory(make):
 
 
 def test_bomb_refused_before_any_decoder_runs(monkeypatch):
+    """Pillow's plugins read the header only; no pixel decoder runs for a bomb."""
     def explode(*args, **kwargs):
         raise AssertionError("a decoder was called for an oversized image")
 
-    monkeypatch.setattr(imageio, "_PILLOW_PLUGINS", dict.fromkeys(imageio.FORMATS, explode))
+    monkeypatch.setattr(ImageFile.ImageFile, "load", explode)
     monkeypatch.setattr(cv2, "imdecode", explode)
+    monkeypatch.setattr(imageio.tifffile, "TiffFile", explode)
     with pytest.raises(ImageTooLargeError, match="max_side"):
         decode_image(png_bomb())
     with pytest.raises(ImageTooLargeError, match="max_pixels"):
         decode_image(jpeg_bomb(10_000, 10_000))
+
+
+def bomb_100k(fmt: str, side: int = 100_000) -> tuple[bytes, int]:
+    """A small file of ``fmt`` declaring side x side pixels (JPEG: at most 65535)."""
+    side = min(side, 65_535) if fmt == "jpeg" else side
+    if fmt == "png":
+        return png_bomb(side, side), side
+    if fmt == "jpeg":
+        return jpeg_bomb(side, side), side
+    if fmt == "tiff":
+        data = bytearray(tiff_bomb())
+        data[18:22] = data[30:34] = struct.pack("<I", side)  # ImageWidth, ImageLength
+        return bytes(data), side
+    if fmt == "bmp":
+        data = bytearray(bmp_bomb())
+        data[18:26] = struct.pack("<ii", side, side)
+        return bytes(data), side
+    data = bytearray(webp_bomb())  # VP8X: 24-bit canvas fields
+    data[24:27] = data[27:30] = (side - 1).to_bytes(3, "little")
+    return bytes(data), side
+
+
+BOMB_SCRIPT = """
+import json, resource, sys, time
+from retarget.imageio import decode_image
+bombs = json.loads(sys.stdin.read())
+with open("/proc/self/status") as status:
+    vm = next(int(line.split()[1]) for line in status if line.startswith("VmSize:")) * 1024
+cap = vm + (256 << 20)  # a 100k x 100k canvas (10 GB and more) cannot fit
+resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+out = {}
+for fmt, data in bombs.items():
+    start = time.perf_counter()
+    try:
+        decode_image(bytes.fromhex(data))
+    except Exception as error:
+        out[fmt] = [type(error).__name__, str(error), time.perf_counter() - start]
+    else:
+        out[fmt] = ["decoded", "", time.perf_counter() - start]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.parametrize("fmt", imageio.FORMATS)
+def test_100k_bombs_refused_fast_without_allocating(fmt):
+    """Each accepted format declaring 100000 x 100000: the header's size error, at once."""
+    data, side = bomb_100k(fmt)
+    error, elapsed, peak = measure(lambda: decode_image(data))
+    assert isinstance(error, ImageTooLargeError), error
+    assert str(error) == (f"image is {side} x {side} pixels; at most 16384 pixels a side are "
+                          "allowed (max_side)")
+    assert elapsed < 0.5 and peak < 2_000_000
+    error, _, _ = measure(lambda: decode_image(data, max_side=side))
+    assert isinstance(error, ImageTooLargeError) and "max_pixels" in str(error), error
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc")
+def test_100k_bombs_refused_under_an_address_space_cap():
+    """Native allocations too: with 256 MB of address space to spare, no decoder may
+    allocate the declared canvas (libwebp's would, were the size not checked first)."""
+    import json
+    import subprocess
+    import sys
+
+    # 100k a side, and 12k a side (144 MP: past max_pixels but under Pillow's own
+    # threshold, which would otherwise stop libwebp's canvas allocation).
+    bombs = {f"{fmt}-{side}": bomb_100k(fmt, side)[0].hex()
+             for fmt in imageio.FORMATS for side in (100_000, 12_000)}
+    run = subprocess.run([sys.executable, "-c", BOMB_SCRIPT], input=json.dumps(bombs),
+                         capture_output=True, text=True, timeout=120,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert run.returncode == 0, run.stderr
+    results = json.loads(run.stdout)
+    assert results.keys() == bombs.keys()
+    for name, (kind, message, seconds) in results.items():
+        limit = "max_pixels" if name.endswith("-12000") else "max_side"
+        assert kind == "ImageTooLargeError" and limit in message, (name, kind, message)
+        assert seconds < 0.5, name
 
 
 def test_limits_are_parameters():

@@ -14,7 +14,7 @@ from typing import Any
 
 from retarget.coordinates import FAMILIES
 from retarget.imageio import FORMATS
-from retarget.importance import IMPORTANCE_METHODS
+from retarget.importance import IMPORTANCE_METHODS, parse_importance_method
 from retarget.mesh import MESH_KINDS
 
 __all__ = [
@@ -105,7 +105,7 @@ class RetargetOptions:
         return {
             "aspect": self.aspect, "size": self.size, "mesh": self.mesh,
             "coordinates": self.coordinates, "cell": self.cell, "boundary": self.boundary,
-            "importance": parse_importance(self.importance),
+            "importance": parse_importance_method(self.importance),
         }
 
     def quality_for(self, fmt: str) -> int | None:
@@ -181,38 +181,11 @@ def _format(text: str) -> str:
     return fmt
 
 
-def parse_importance(text: str) -> str | dict[str, float]:
-    """``auto``, ``none``, a method name, or a weighted blend ``contrast:0.7,edges:0.3``."""
-    if not re.search(r"[:=,]", text):
-        return text.strip()
-    weights: dict[str, float] = {}
-    for part in text.split(","):
-        match = re.fullmatch(r"\s*(\w+)\s*[:=]\s*([-+0-9.eE]+)\s*", part)
-        if not match:
-            raise ValueError(f"importance blend terms must be NAME:WEIGHT, got {part!r}")
-        try:
-            weights[match.group(1)] = float(match.group(2))
-        except ValueError:
-            raise ValueError(f"importance weight must be a number, got {part!r}") from None
-    return weights
-
-
 def _importance(text: str) -> str:
-    choices = ("auto", "none", *IMPORTANCE_METHODS)
     try:
-        method = parse_importance(text)
+        parse_importance_method(text)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
-    names = [method] if isinstance(method, str) else list(method)
-    bad = [name for name in names if name not in (choices if isinstance(method, str)
-                                                   else IMPORTANCE_METHODS)]
-    if bad:
-        raise argparse.ArgumentTypeError(
-            f"importance must be one of {', '.join(choices)} or a blend like "
-            f"'contrast:0.7,edges:0.3', got {text!r}"
-        )
-    if isinstance(method, dict) and any(not w >= 0 for w in method.values()):
-        raise argparse.ArgumentTypeError(f"importance weights must be >= 0, got {text!r}")
     return text
 
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from fastapi import Request, UploadFile
 
+from retarget.importance import parse_importance_method
+
 from ..jobs import JobResult
 from ..metrics import Metrics
 from ..settings import Settings
@@ -42,13 +44,7 @@ async def read_upload(upload: UploadFile | None) -> bytes | None:
 
 def importance_option(text: str) -> str | dict[str, float]:
     """``importance`` as the library takes it: a method name or a {cue: weight} blend."""
-    if not any(sep in text for sep in ":=,"):
-        return text.strip()
-    weights: dict[str, float] = {}
-    for term in text.split(","):
-        name, _, weight = term.replace("=", ":").partition(":")
-        weights[name.strip()] = float(weight)  # the form's pattern admits numbers only
-    return weights
+    return parse_importance_method(text)  # ValueError: 422 invalid-parameter
 
 
 def wants_json(accept: str | None) -> bool:

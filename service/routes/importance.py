@@ -10,7 +10,6 @@ from fastapi.responses import Response
 from ..jobs import ImportanceJob, run_importance
 from ..schemas import (
     IMPORTANCE_DESCRIPTION,
-    IMPORTANCE_PATTERN,
     ImportanceMode,
     image_responses,
     problem_responses,
@@ -39,7 +38,7 @@ router = APIRouter(tags=["retarget"])
 async def importance_image(
     request: Request,
     image: Annotated[UploadFile, File(description="The image to analyse.")],
-    importance: Annotated[str, Form(pattern=IMPORTANCE_PATTERN, max_length=200,
+    importance: Annotated[str, Form(max_length=200,
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
     importance_mode: Annotated[ImportanceMode, Form(
         description="Combine a user map / mask with the automatic map, or use it alone.")] = (

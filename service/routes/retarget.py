@@ -15,7 +15,6 @@ from ..schemas import (
     DEFAULT_MESH,
     IMAGE_MEDIA_TYPES,
     IMPORTANCE_DESCRIPTION,
-    IMPORTANCE_PATTERN,
     Boundary,
     Coordinates,
     ImportanceMode,
@@ -90,7 +89,7 @@ async def retarget_image(
     cell: Annotated[float | None, Form(ge=2, le=MAX_SIDE,
                                        description="Cell edge in input pixels.")] = None,
     boundary: Annotated[Boundary, Form(description="Boundary constraint.")] = Boundary.sliding,
-    importance: Annotated[str, Form(pattern=IMPORTANCE_PATTERN, max_length=200,
+    importance: Annotated[str, Form(max_length=200,
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
     importance_mode: Annotated[ImportanceMode, Form(
         description="Combine a user map / mask with the automatic map, or use it alone.")] = (
