@@ -93,8 +93,7 @@ def _add_serve(commands: argparse._SubParsersAction, parents: list) -> None:
 
 def _serve(args: argparse.Namespace) -> int:
     """Run uvicorn with ``service.app:app`` until interrupted."""
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(name, "1")  # inherited by the worker processes
+    # (importing `service` sets the single-thread environment the workers inherit)
     for name, value in (("HOST", args.host), ("PORT", args.port), ("WORKERS", args.workers)):
         if value is not None:
             os.environ[f"RETARGET_{name}"] = str(value)

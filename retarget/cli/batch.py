@@ -1,18 +1,28 @@
-"""``retarget batch``: many images, in worker processes (or through a service).
+"""``retarget batch``: many images, planned once, run by one of four executors.
 
 Plan, then run:
 
-1. The inputs (files, folders, globs) become a list of files; a folder contributes its
-   images (by extension; recursively with ``-r``, keeping the sub-folders under the
-   output folder), skipping hidden files and anything inside the output folder.
-2. Each file gets an output path from ``--name``; existing outputs are skipped unless
-   ``--overwrite``, two inputs claiming one output is a failure of the second.
-3. The rest run in a :class:`~concurrent.futures.ProcessPoolExecutor` (spawn context)
-   of ``--jobs`` workers, each single-threaded (OpenCV and BLAS at one thread, and
-   ``threads=1`` for the renderer); ``--jobs 1`` runs in this process. With ``--server``
-   the work is sent by ``--jobs`` threads to the service instead; with ``--cluster`` it
-   runs on a Dask distributed cluster, inputs and outputs being paths or fsspec URLs the
-   workers reach (:mod:`retarget.cli.cluster`).
+1. The inputs (files, folders, globs) become a list of files (:func:`discover`); a
+   folder contributes its images (by extension; recursively with ``-r``, keeping the
+   sub-folders under the output folder), skipping hidden files and anything inside the
+   output folder.
+2. :func:`retarget.cli.plan.plan` gives each file an output path from ``--name``;
+   existing outputs are skipped unless ``--overwrite``, two inputs claiming one output is
+   a failure of the second.
+3. An executor runs :func:`retarget.cli.job.run_task` on every task; they differ only in
+   where it runs:
+
+   ==============  ======================  ========================================
+   option          executor                ``run_task`` runs
+   ==============  ======================  ========================================
+   ``--jobs 1``    :func:`_run_here`       in this process, single-threaded
+   ``--jobs N``    :func:`_run_processes`  in N spawned processes, single-threaded
+   ``--server``    :func:`_run_threads`    in N threads, each sending its image
+   ``--cluster``   ``cluster.drive``       on Dask workers (paths or fsspec URLs)
+   ==============  ======================  ========================================
+
+   The first three are :data:`EXECUTORS`, called as ``executor(tasks, run)`` with a
+   :class:`Run`; the cluster lists and plans lazily (:mod:`retarget.cli.cluster`).
 
 Outputs are written with temp + rename, so an interrupted batch leaves only complete
 files. Ctrl-C stops submitting, cancels what is queued, terminates the running workers
@@ -47,29 +57,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from retarget.cli.job import Task, fill_name, is_committing, make_record, run_task
+from retarget.cli.job import LOCAL_FILES, is_committing, load_mask, prepare_worker, run_task
 from retarget.cli.options import (
-    CANONICAL_EXTENSION,
-    EXTENSION_FORMATS,
+    IMAGE_SUFFIXES,
+    SINGLE_THREAD_ENV,
     RetargetOptions,
     UsageError,
     add_retarget_arguments,
     add_server_arguments,
-    format_from_suffix,
-    sniff_format,
 )
+from retarget.cli.plan import Found, Task, inside, make_record, plan
 from retarget.cli.progress import Progress, format_duration
 
 __all__ = ["Reporter", "add_parser", "run_batch"]
 
 NAME_FIELDS = ("stem", "ext", "format", "aspect", "width", "height")
 DEFAULT_NAME = "{stem}.{ext}"
-#: Environment of the worker processes: native thread pools at one thread.
-SINGLE_THREAD_ENV = {
-    "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-    "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
-    "OPENCV_FOR_THREADS_NUM": "1",
-}
 #: Seconds granted to terminated workers before they are killed.
 TERMINATE_GRACE = 5.0
 _TEMP_FILE = re.compile(r"\.(?P<name>.+)\.[0-9a-f]{12}\.tmp")
@@ -147,17 +150,6 @@ def _jobs(text: str) -> int:
 
 # -------------------------------------------------------------------------- planning
 
-IMAGE_SUFFIXES = frozenset("." + ext for ext in EXTENSION_FORMATS)
-
-
-@dataclass
-class Plan:
-    """What a batch will do: tasks to run and records already decided."""
-
-    tasks: list[Task] = field(default_factory=list)
-    decided: list[dict[str, Any]] = field(default_factory=list)  # skipped or failed upfront
-
-
 def check_pattern(pattern: str) -> None:
     """Reject a ``--name`` pattern with unknown fields or that leaves the output folder."""
     sample = dict.fromkeys(NAME_FIELDS, "x")
@@ -203,7 +195,7 @@ def discover(inputs: list[str], *, recursive: bool, out_dir: Path
                 missing.append(make_record(text, None, "failed",
                                            error="no image files match this pattern"))
             for file in files:
-                if not _inside(file.resolve(), out_resolved):
+                if not inside(file.resolve().as_posix(), out_resolved.as_posix()):
                     add(file, Path())
         else:
             missing.append(make_record(text, None, "failed",
@@ -219,67 +211,29 @@ def _folder_images(folder: Path, recursive: bool, out_dir: Path) -> Iterator[tup
             continue
         if path.suffix.lower() not in IMAGE_SUFFIXES or not path.is_file():
             continue
-        if _inside(path.resolve(), out_dir):
+        if inside(path.resolve().as_posix(), out_dir.as_posix()):
             continue
         yield path, relative.parent
 
 
-def _inside(path: Path, folder: Path) -> bool:
-    return path == folder or folder in path.parents
-
-
-def plan_batch(files: list[tuple[Path, Path]], options: RetargetOptions, *, out_dir: Path,
-               pattern: str, overwrite: bool) -> Plan:
-    """Name every output, skip existing ones, and refuse collisions."""
-    plan = Plan()
-    claimed: dict[Path, str] = {}
-    needs_size = options.size is None and re.search(r"\{(width|height)[^}]*\}", pattern)
-    for source, relative in files:
-        fmt = options.format or _input_format(source)
-        ext = source.suffix.lstrip(".")
-        if format_from_suffix(ext) != fmt:
-            ext = CANONICAL_EXTENSION[fmt]
-        fields = {"stem": source.stem, "ext": ext, "format": fmt,
-                  "aspect": options.target_label}
-        directory = out_dir / relative
-        output: Path | None = None
-        if not needs_size:
-            width, height = options.size or ("", "")
-            output = directory / fill_name(pattern, fields, width, height)
-            key = output.resolve()
-            if key == source.resolve():
-                plan.decided.append(make_record(str(source), str(output), "failed",
-                                                error="the output would replace the input"))
-                continue
-            if key in claimed:
-                plan.decided.append(make_record(
-                    str(source), str(output), "failed",
-                    error=f"the output name is already taken by {claimed[key]}; "
-                    "use a --name pattern that keeps outputs apart"))
-                continue
-            claimed[key] = str(source)
-            if output.exists() and not overwrite:
-                plan.decided.append(make_record(str(source), str(output), "skipped"))
-                continue
-        plan.tasks.append(Task(
-            source=str(source), output=None if output is None else str(output),
-            directory=str(directory), pattern=pattern, fields=fields, format=fmt,
-            overwrite=overwrite,
-        ))
-    return plan
-
-
-def _input_format(path: Path) -> str:
-    """The output format that keeps the input's: from its bytes, else its extension."""
-    try:
-        with path.open("rb") as handle:
-            head = handle.read(16)
-    except OSError:
-        head = b""
-    return sniff_format(head) or format_from_suffix(path.suffix) or "png"
-
-
 # -------------------------------------------------------------------------- running
+
+
+@dataclass(frozen=True)
+class Run:
+    """What every executor is given besides the tasks."""
+
+    options: RetargetOptions
+    jobs: int  # images at once
+    debug: bool
+    finish: Callable[[dict[str, Any]], None]  # takes every record once
+    client: Any = None  # --server: a ServiceClient
+    stop: threading.Event = field(default_factory=threading.Event)  # --server: Ctrl-C
+
+
+#: An executor runs ``run_task`` on every task and finishes its record; False when
+#: interrupted.
+Executor = Callable[[list[Task], Run], bool]
 
 
 def run_batch(args: argparse.Namespace) -> int:
@@ -305,29 +259,28 @@ def run_batch(args: argparse.Namespace) -> int:
                                stop=stop)
     if options.protect:
         _check_mask(options.protect, remote=client is not None)
-    files, bad = discover(args.inputs, recursive=args.recursive, out_dir=out_dir)
-    if not files and not bad:
+    found, bad = discover(args.inputs, recursive=args.recursive, out_dir=out_dir)
+    if not found and not bad:
         raise ValueError("no images found in " + ", ".join(args.inputs))
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan = plan_batch(files, options, out_dir=out_dir, pattern=args.name,
-                      overwrite=args.overwrite)
-    if client is not None and plan.tasks:
+    items = [Found(str(path), relative.as_posix() if relative.parts else "")
+             for path, relative in found]
+    planned = list(plan(items, options, out_dir=str(out_dir), pattern=args.name,
+                        overwrite=args.overwrite, files=LOCAL_FILES))
+    tasks = [item for item in planned if isinstance(item, Task)]
+    if client is not None and tasks:
         client.check_reachable()
-    jobs = min(args.jobs or os.cpu_count() or 1, max(1, len(plan.tasks)))
+    jobs = min(args.jobs or os.cpu_count() or 1, max(1, len(tasks)))
 
-    reporter = Reporter(args, len(bad) + len(plan.decided) + len(plan.tasks))
-    finish = reporter.finish
+    reporter = Reporter(args, len(bad) + len(planned))
+    run = Run(options, jobs, bool(args.debug), reporter.finish, client, stop)
+    executor = EXECUTORS["server" if client is not None else "here" if jobs == 1
+                         else "processes"]
     interrupted = False
     try:
-        for record in [*bad, *plan.decided]:
-            finish(record)
-        if client is not None:
-            runner = _run_threads(plan.tasks, options, client, jobs, stop, args.debug, finish)
-        elif jobs == 1:
-            runner = _run_here(plan.tasks, options, args.debug, finish)
-        else:
-            runner = _run_processes(plan.tasks, options, jobs, args.debug, finish)
-        interrupted = not runner
+        for record in [*bad, *(item for item in planned if not isinstance(item, Task))]:
+            run.finish(record)
+        interrupted = not executor(tasks, run)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -384,20 +337,16 @@ class Reporter:
 def _check_mask(path: str, *, remote: bool) -> None:
     """Fail early, once, on an unreadable ``--protect`` mask."""
     if remote:
-        Path(path).read_bytes()
+        LOCAL_FILES.read(path)
     else:
-        from retarget.cli.job import load_mask
-
         load_mask(path)
 
 
-def _run_here(tasks: list[Task], options: RetargetOptions, debug: bool,
-              finish: Callable[[dict[str, Any]], None]) -> bool:
+def _run_here(tasks: list[Task], run: Run) -> bool:
     """``--jobs 1``: one image after the other in this process, single-threaded.
 
-    Ctrl-C interrupts the running image (``write_image`` removes its temporary file),
-    except while its output is being committed: then it takes effect once the image is
-    reported.
+    Ctrl-C interrupts the running image (its temporary file is removed), except while
+    its output is being committed: then it takes effect once the image is reported.
     """
     import cv2
 
@@ -415,7 +364,7 @@ def _run_here(tasks: list[Task], options: RetargetOptions, debug: bool,
     cv2.setNumThreads(1)
     try:
         for task in tasks:
-            finish(run_task(task, options, threads=1, debug=debug))
+            run.finish(run_task(task, run.options, threads=1, debug=run.debug))
             if deferred:
                 raise KeyboardInterrupt
     finally:
@@ -425,9 +374,7 @@ def _run_here(tasks: list[Task], options: RetargetOptions, debug: bool,
     return True
 
 
-def _run_threads(tasks: list[Task], options: RetargetOptions, client: Any, jobs: int,
-                 stop: threading.Event, debug: bool,
-                 finish: Callable[[dict[str, Any]], None]) -> bool:
+def _run_threads(tasks: list[Task], run: Run) -> bool:
     """``--server``: ``jobs`` requests in flight.
 
     On Ctrl-C, queued requests are cancelled, waits between retries end, and answers
@@ -435,18 +382,18 @@ def _run_threads(tasks: list[Task], options: RetargetOptions, client: Any, jobs:
     reported.
     """
     pending: dict[Future, Task] = {}
-    with ThreadPoolExecutor(jobs, thread_name_prefix="retarget-client") as executor:
+    with ThreadPoolExecutor(run.jobs, thread_name_prefix="retarget-client") as executor:
         def submit(task: Task) -> Future:
-            return executor.submit(run_task, task, options, client=client, debug=debug,
-                                   stop=stop)
+            return executor.submit(run_task, task, run.options, client=run.client,
+                                   debug=run.debug, stop=run.stop)
 
         try:
-            _drive(tasks, submit, jobs, finish, pending)
+            _drive(tasks, submit, run.jobs, run.finish, pending)
         except KeyboardInterrupt:
-            stop.set()
+            run.stop.set()
             with _sigint_ignored():
                 executor.shutdown(wait=True, cancel_futures=True)
-                _finish_completed(pending, finish)
+                _finish_completed(pending, run.finish)
             return False
     return True
 
@@ -462,8 +409,7 @@ def _finish_completed(pending: dict[Future, Task],
     return True
 
 
-def _run_processes(tasks: list[Task], options: RetargetOptions, jobs: int, debug: bool,
-                   finish: Callable[[dict[str, Any]], None]) -> bool:
+def _run_processes(tasks: list[Task], run: Run) -> bool:
     """``jobs`` worker processes.
 
     A worker that dies (say, out of memory) breaks the pool: the images it was running
@@ -475,32 +421,38 @@ def _run_processes(tasks: list[Task], options: RetargetOptions, jobs: int, debug
     remaining = list(tasks)
     with _environment(SINGLE_THREAD_ENV):
         while remaining:
-            executor = ProcessPoolExecutor(jobs, mp_context=context,
+            executor = ProcessPoolExecutor(run.jobs, mp_context=context,
                                            initializer=_init_worker, initargs=(stop,))
             pending: dict[Future, Task] = {}
 
             def submit(task: Task, executor: ProcessPoolExecutor = executor) -> Future:
                 with _deferred_sigint():  # workers start with Ctrl-C blocked
-                    return executor.submit(_worker_task, task, options, debug)
+                    return executor.submit(_worker_task, task, run.options, run.debug)
 
             try:
-                broken, unsubmitted = _drive(remaining, submit, jobs, finish, pending)
+                broken, unsubmitted = _drive(remaining, submit, run.jobs, run.finish, pending)
             except KeyboardInterrupt:
                 with _sigint_ignored():
-                    _terminate(executor, stop, pending, finish)
+                    _terminate(executor, stop, pending, run.finish)
                 return False
             executor.shutdown(wait=True)
             retry = []
             for task in broken:
                 breakages[task.source] = breakages.get(task.source, 0) + 1
                 if breakages[task.source] > 1:
-                    finish(make_record(task.source, task.output, "failed",
+                    run.finish(make_record(task.source, task.output, "failed",
                                        error="a worker process died while processing it "
                                        "(out of memory?)"))
                 else:
                     retry.append(task)
             remaining = retry + unsubmitted
     return True
+
+
+#: The executors of a local listing, by mode (see the module docstring).
+EXECUTORS: dict[str, Executor] = {
+    "here": _run_here, "processes": _run_processes, "server": _run_threads,
+}
 
 
 def _drive(tasks: list[Task], submit: Callable[[Task], Future], jobs: int,
@@ -591,14 +543,7 @@ def _init_worker(stop: Any) -> None:
     _STARTING = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_terminate)
-    import cv2
-
-    cv2.setNumThreads(1)
-    from retarget import render
-
-    warm_up = getattr(render, "warm_up", None)
-    if warm_up is not None:  # compile (or load) the renderer before the first image
-        warm_up()
+    prepare_worker()
     _STARTING = False
 
 

@@ -6,18 +6,19 @@ How it runs:
 
 - **Inputs and outputs** are local paths or fsspec URLs (``file://``, ``memory://``,
   ``s3://``, ...) that the *workers* can reach. The listing (folders, globs, files) is a
-  generator over ``fs.walk``: it is never materialised, so the driver's memory does not
-  grow with the number of inputs (the one per-image state is an 8-byte digest per
-  claimed output name, for the collision check of :func:`plan_stream`). A first pass of
-  the same generator counts the inputs for the progress bar and the summary.
-- **Planning** is the local batch's (:func:`retarget.cli.batch.plan_batch`): the output
-  name from ``--name``, the format sniffed from the first bytes, existing outputs
-  skipped, collisions refused; the small lookups it needs (16 bytes, one ``exists``)
-  run in a few threads ahead of submission for remote filesystems.
-- **Work** is :func:`process` on the workers: read the bytes (``Path.read_bytes`` or
-  ``fs.cat_file``), :func:`retarget.imageio.decode_image`, the pipeline single-threaded,
-  encode, and write atomically (local paths: temp + rename; object stores: one put).
-  It returns the local batch's report record and never raises for a per-image failure.
+  generator over ``fs.walk``: it is never materialised; the driver keeps per input
+  only a 16-byte digest of its output name and its source's name, for the collision
+  check of :func:`plan_stream`. A first pass of the same generator counts the inputs
+  for the progress bar and the summary.
+- **Planning** is the local batch's (:func:`retarget.cli.plan.plan`) over
+  :class:`~retarget.cli.plan.Files`: the output name from ``--name``, the format sniffed
+  from the first bytes, existing outputs skipped, collisions refused; the small lookups
+  it needs (16 bytes, one ``exists``) run in a few threads ahead of submission for
+  remote filesystems.
+- **Work** is :func:`process` on the workers: the local batch's
+  :func:`retarget.cli.job.run_task` over the same ``Files`` (local paths: temp + rename;
+  object stores: one put). It returns the local batch's report record and never raises
+  for a per-image failure.
 - **Submission** keeps at most ``4 x`` the cluster's threads futures in flight
   (:class:`distributed.as_completed`, new ones added as others finish) and releases each
   future once reported.
@@ -27,8 +28,8 @@ How it runs:
   culprit); a second ``KilledWorker`` fails it with a clear error. A lost connection
   (``CommClosedError``, cancelled by the scheduler) resubmits up to
   :data:`LOST_RESUBMITS` times.
-- **Workers** are set up by :class:`WorkerSetup` (a ``WorkerPlugin``): native thread
-  pools at one thread, OpenCV at one thread, the renderer warmed up. ``--cluster
+- **Workers** are set up by :class:`WorkerSetup` (a ``WorkerPlugin`` calling
+  :func:`retarget.cli.job.prepare_worker`, as the local batch's processes do). ``--cluster
   local:N`` starts a ``LocalCluster`` of N single-threaded worker processes on
   127.0.0.1, whose processes also start with the single-thread environment.
 
@@ -41,28 +42,33 @@ from __future__ import annotations
 import argparse
 import errno
 import fnmatch
-import hashlib
 import logging
 import os
 import posixpath
 import re
 import time
-import traceback
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from retarget.cli.job import Task, fill_name, make_record
+from retarget.cli.job import describe_error, load_mask, prepare_worker, run_task
 from retarget.cli.options import (
-    CANONICAL_EXTENSION,
+    IMAGE_SUFFIXES,
+    SINGLE_THREAD_ENV,
     RetargetOptions,
     UsageError,
-    format_from_suffix,
-    sniff_format,
+)
+from retarget.cli.plan import (
+    Files,
+    Found,
+    Location,
+    Task,
+    inside,
+    is_url,
+    locate,
+    make_record,
+    plan,
 )
 
 __all__ = [
@@ -105,55 +111,8 @@ def require_distributed() -> None:
         raise UsageError(INSTALL_HINT) from None
 
 
-# ------------------------------------------------------------------------ locations
-
-
-def is_url(text: str) -> bool:
-    """Whether ``text`` is an fsspec URL rather than a local path."""
-    return "://" in text or "::" in text
-
-
-@dataclass(frozen=True)
-class Location:
-    """A path or URL as the user spelled it and its filesystem."""
-
-    text: str
-    fs: Any
-    path: str  # the filesystem's path: protocol stripped, normalised
-
-    @property
-    def local(self) -> bool:
-        from fsspec.implementations.local import LocalFileSystem
-
-        return isinstance(self.fs, LocalFileSystem)
-
-    @property
-    def protocol(self) -> str:
-        protocol = self.fs.protocol
-        return protocol if isinstance(protocol, str) else protocol[0]
-
-    def child(self, relative: str) -> str:
-        """The display name (path or URL) of ``relative`` (posix) under this location."""
-        if not relative:
-            return self.text
-        if is_url(self.text):
-            return self.text.rstrip("/") + "/" + relative
-        return str(Path(self.text) / relative)
-
-    def child_path(self, relative: str) -> str:
-        return posixpath.normpath(posixpath.join(self.path, relative)) if relative else self.path
-
-
-def locate(text: str) -> Location:
-    """The :class:`Location` of a path or URL."""
-    import fsspec
-
-    try:
-        fs, path = fsspec.core.url_to_fs(text)
-    except ImportError as error:  # the protocol's package is missing, e.g. s3fs
-        raise ValueError(f"{text}: {error}") from None
-    path = path.rstrip("/") or "/"
-    return Location(text, fs, path)
+#: Paths and fsspec URLs, on the driver and on the workers.
+FILES = Files()
 
 
 def _key(location: Location, path: str) -> str:
@@ -161,19 +120,7 @@ def _key(location: Location, path: str) -> str:
     return f"{location.protocol}://{posixpath.normpath(path)}"
 
 
-def _inside(path: str, folder: str) -> bool:
-    return path == folder or path.startswith(folder.rstrip("/") + "/")
-
-
 # -------------------------------------------------------------------------- listing
-
-
-@dataclass(frozen=True)
-class Found:
-    """An input file and the sub-folder (posix, "" for none) of its output."""
-
-    source: str
-    relative: str
 
 
 def _suffix(name: str) -> str:
@@ -199,20 +146,13 @@ class _Input:
         if not key.startswith(prefix.rstrip("/") + "/"):
             return False
         parts = key[len(prefix.rstrip("/")) + 1:].split("/")
-        if _suffix(parts[-1]) not in _image_suffixes():
+        if _suffix(parts[-1]) not in IMAGE_SUFFIXES:
             return False
-        if _inside(key, _key(out, out.path)):
+        if inside(key, _key(out, out.path)):
             return False
         if self.kind == "dir":
             return (recursive or len(parts) == 1) and not any(p.startswith(".") for p in parts)
         return _match(parts, self.pattern, recursive)
-
-
-@lru_cache(maxsize=1)
-def _image_suffixes() -> frozenset[str]:
-    from retarget.cli.batch import IMAGE_SUFFIXES
-
-    return IMAGE_SUFFIXES
 
 
 def _match(parts: list[str], pattern: tuple[str, ...], recursive: bool) -> bool:
@@ -294,7 +234,7 @@ def stream_inputs(inputs: list[str], *, recursive: bool, out_dir: str
                 matched = True
                 assert item.root is not None
                 key = _key(item.root, item.root.child_path(found.source))
-                if not _inside(key, out_key) and fresh(key):
+                if not inside(key, out_key) and fresh(key):
                     yield Found(item.root.child(found.source), "")
             if not matched:
                 yield make_record(text, None, "failed",
@@ -310,12 +250,12 @@ def _walk_folder(item: _Input, recursive: bool, out_key: str,
         folder = folder.rstrip("/")
         relative = folder[len(base) + 1:] if folder != base else ""
         dirs[:] = sorted(d for d in dirs if not d.startswith(".")
-                         and not _inside(_key(root, f"{folder}/{d}"), out_key))
+                         and not inside(_key(root, f"{folder}/{d}"), out_key))
         for name in sorted(files):
-            if not name or name.startswith(".") or _suffix(name) not in _image_suffixes():
+            if not name or name.startswith(".") or _suffix(name) not in IMAGE_SUFFIXES:
                 continue
             key = _key(root, f"{folder}/{name}")
-            if _inside(key, out_key) or not fresh(key):
+            if inside(key, out_key) or not fresh(key):
                 continue
             yield Found(root.child(posixpath.join(relative, name)), relative)
 
@@ -335,7 +275,7 @@ def _walk_glob(item: _Input, recursive: bool) -> Iterator[Found]:
         dirs.sort()
         prefix = relative.split("/") if relative else []
         for name in sorted(files):
-            if name and _suffix(name) in _image_suffixes() \
+            if name and _suffix(name) in IMAGE_SUFFIXES \
                     and _match([*prefix, name], item.pattern, recursive):
                 yield Found(posixpath.join(relative, name), "")
 
@@ -343,100 +283,13 @@ def _walk_glob(item: _Input, recursive: bool) -> Iterator[Found]:
 # ------------------------------------------------------------------------- planning
 
 
-@dataclass(frozen=True)
-class _Prepared:
-    found: Found
-    fmt: str
-    fields: dict[str, str]
-    directory: str
-    output: str | None
-    output_key: str | None
-    source_key: str
-    exists: bool
-
-
 def plan_stream(found: Iterable[Found | dict[str, Any]], options: RetargetOptions, *,
                 out_dir: str, pattern: str, overwrite: bool
                 ) -> Iterator[Task | dict[str, Any]]:
-    """:func:`~retarget.cli.batch.plan_batch` over a stream: tasks, and decided records."""
-    out = locate(out_dir)
-    needs_size = options.size is None and re.search(r"\{(width|height)[^}]*\}", pattern)
-    claimed: set[bytes] = set()
-
-    def prepare(item: Found | dict[str, Any]) -> _Prepared | dict[str, Any]:
-        if isinstance(item, dict):
-            return item
-        source = locate(item.source)
-        fmt = options.format or _input_format(source)
-        name = posixpath.basename(source.path)
-        ext = posixpath.splitext(name)[1].lstrip(".")
-        if format_from_suffix(ext) != fmt:
-            ext = CANONICAL_EXTENSION[fmt]
-        fields = {"stem": posixpath.splitext(name)[0], "ext": ext, "format": fmt,
-                  "aspect": options.target_label}
-        directory = out.child(item.relative)
-        output = output_key = None
-        exists = False
-        if not needs_size:
-            width, height = options.size or ("", "")
-            filename = fill_name(pattern, fields, width, height)
-            output = out.child(posixpath.join(item.relative, filename))
-            output_path = out.child_path(posixpath.join(item.relative, filename))
-            output_key = _key(out, output_path)
-            exists = not overwrite and out.fs.exists(output_path)
-        return _Prepared(item, fmt, fields, directory, output, output_key,
-                         _key(source, source.path), exists)
-
-    threads = 1 if out.local else PLANNING_THREADS
-    for prepared in _lookahead(prepare, found, threads, PLANNING_AHEAD):
-        if isinstance(prepared, dict):
-            yield prepared
-            continue
-        source = prepared.found.source
-        if prepared.output_key is not None:
-            if prepared.output_key == prepared.source_key:
-                yield make_record(source, prepared.output, "failed",
-                                  error="the output would replace the input")
-                continue
-            digest = hashlib.blake2b(prepared.output_key.encode(), digest_size=8).digest()
-            if digest in claimed:
-                yield make_record(source, prepared.output, "failed",
-                                  error="the output name is already taken by another input; "
-                                  "use a --name pattern that keeps outputs apart")
-                continue
-            claimed.add(digest)
-            if prepared.exists:
-                yield make_record(source, prepared.output, "skipped")
-                continue
-        yield Task(source=source, output=prepared.output, directory=prepared.directory,
-                   pattern=pattern, fields=prepared.fields, format=prepared.fmt,
-                   overwrite=overwrite)
-
-
-def _input_format(source: Location) -> str:
-    """The output format that keeps the input's: from its bytes, else its extension."""
-    try:
-        with source.fs.open(source.path, "rb") as handle:
-            head = handle.read(16)
-    except OSError:
-        head = b""
-    return (sniff_format(head) or format_from_suffix(_suffix(source.path)) or "png")
-
-
-def _lookahead(function: Callable[[Any], Any], items: Iterable[Any], threads: int,
-               ahead: int) -> Iterator[Any]:
-    """``map(function, items)`` in order, ``threads`` at a time, at most ``ahead`` ahead."""
-    if threads <= 1:
-        yield from map(function, items)
-        return
-    with ThreadPoolExecutor(threads, thread_name_prefix="retarget-plan") as executor:
-        queue: deque = deque()
-        for item in items:
-            queue.append(executor.submit(function, item))
-            if len(queue) >= ahead:
-                yield queue.popleft().result()
-        while queue:
-            yield queue.popleft().result()
+    """:func:`retarget.cli.plan.plan` over paths and URLs; lookups ahead on remote ones."""
+    threads = 1 if not is_url(out_dir) or locate(out_dir).local else PLANNING_THREADS
+    return plan(found, options, out_dir=out_dir, pattern=pattern, overwrite=overwrite,
+                files=FILES, threads=threads, ahead=PLANNING_AHEAD)
 
 
 # -------------------------------------------------------------------- on the workers
@@ -444,101 +297,7 @@ def _lookahead(function: Callable[[Any], Any], items: Iterable[Any], threads: in
 
 def process(task: Task, options: RetargetOptions, debug: bool = False) -> dict[str, Any]:
     """One image on a worker: the local batch's record; never raises for its failure."""
-    started = time.perf_counter()
-    try:
-        record = _process(task, options)
-    except Exception as error:
-        record = make_record(task.source, task.output, "failed",
-                             error=_describe(error, task.source))
-        if debug:
-            record["traceback"] = traceback.format_exc()
-    record["seconds"] = round(time.perf_counter() - started, 6)
-    return record
-
-
-def _describe(error: BaseException, source: str) -> str:
-    from retarget.cli.job import describe_error
-
-    if isinstance(error, OSError) and not error.strerror:  # fsspec's bare OSErrors
-        if isinstance(error, FileNotFoundError):
-            return f"No such file or directory: {source}"
-        return f"{type(error).__name__}: {error}"
-    return describe_error(error)
-
-
-def _process(task: Task, options: RetargetOptions) -> dict[str, Any]:
-    from retarget.imageio import decode_image, encode_image
-    from retarget.pipeline import retarget, target_size
-
-    tic = time.perf_counter()
-    decoded = decode_image(read_bytes(task.source))
-    read_seconds = time.perf_counter() - tic
-    in_size = [decoded.width, decoded.height]
-    output = task.output
-    if output is None:
-        width, height = target_size(decoded.width, decoded.height, aspect=options.aspect,
-                                    size=options.size)
-        output = _named(task, width, height)
-        if exists(output) and not task.overwrite:
-            return make_record(task.source, output, "skipped", input_size=in_size)
-    mask = _mask(options.protect) if options.protect else None
-    result = retarget(decoded.image, **options.pipeline_kwargs(), protect_mask=mask,
-                      threads=1)
-    rows, cols = result.image.shape[:2]
-    if task.output is None:
-        output = _named(task, cols, rows)
-    tic = time.perf_counter()
-    write_bytes(output, encode_image(result.image, task.format,
-                                     quality=options.quality_for(task.format)))
-    timings = {"read": read_seconds, **result.timings, "write": time.perf_counter() - tic}
-    return make_record(
-        task.source, output, "ok", input_size=in_size, output_size=[cols, rows],
-        timings={name: round(float(value), 6) for name, value in timings.items()},
-        energy=result.energy, diagnostics=result.diagnostics,
-    )
-
-
-def _named(task: Task, width: int, height: int) -> str:
-    name = fill_name(task.pattern, task.fields, width, height)
-    if is_url(task.directory):
-        return task.directory.rstrip("/") + "/" + name
-    return str(Path(task.directory) / name)
-
-
-def read_bytes(source: str) -> bytes:
-    """The bytes of a local path or an fsspec URL."""
-    if not is_url(source):
-        return Path(source).read_bytes()
-    location = locate(source)
-    return location.fs.cat_file(location.path)
-
-
-def exists(target: str) -> bool:
-    if not is_url(target):
-        return Path(target).exists()
-    location = locate(target)
-    return location.fs.exists(location.path)
-
-
-def write_bytes(target: str, payload: bytes) -> None:
-    """Write a file whole: temp + rename on local filesystems, one put on the others."""
-    from retarget.cli.job import write_bytes_atomically
-
-    location = locate(target) if is_url(target) else None
-    if location is None or location.local:
-        path = Path(location.path if location is not None else target)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomically(path, payload)
-    else:
-        location.fs.pipe_file(location.path, payload)
-
-
-@lru_cache(maxsize=4)
-def _mask(source: str) -> Any:
-    """The ``--protect`` mask, read once per worker process."""
-    from retarget.imageio import decode_image
-
-    return decode_image(read_bytes(source)).image
+    return run_task(task, options, files=FILES, threads=1, debug=debug)
 
 
 try:
@@ -553,24 +312,7 @@ class WorkerSetup(_Plugin):
     name = "retarget-worker-setup"
 
     def setup(self, worker: Any = None) -> None:
-        from retarget.cli.batch import SINGLE_THREAD_ENV
-
-        for variable, value in SINGLE_THREAD_ENV.items():
-            os.environ.setdefault(variable, value)  # for libraries not loaded yet
-        import cv2
-
-        cv2.setNumThreads(1)
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:
-            pass
-        else:
-            threadpool_limits(1)  # BLAS already loaded in this process
-        from retarget import render
-
-        warm_up = getattr(render, "warm_up", None)
-        if warm_up is not None:
-            warm_up()
+        prepare_worker()
 
 
 # -------------------------------------------------------------------------- driving
@@ -580,8 +322,6 @@ def connect(address: str) -> tuple[Any, Any]:
     """A ``distributed.Client`` for ``--cluster`` and the ``LocalCluster`` it started."""
     import dask
     from distributed import Client, LocalCluster
-
-    from retarget.cli.batch import SINGLE_THREAD_ENV
 
     match = _LOCAL.fullmatch(address.strip())
     cluster = None
@@ -636,8 +376,6 @@ def drive(client: Any, items: Iterable[Task | dict[str, Any]],
     submission (for tests). Records in ``items`` are finished as they come.
     """
     from distributed import as_completed
-
-    from retarget.cli.job import describe_error
 
     try:
         from distributed.comm.core import CommClosedError
@@ -737,7 +475,7 @@ def run_cluster_batch(args: argparse.Namespace, options: RetargetOptions,
     if out.fs.exists(out.path) and not out.fs.isdir(out.path):
         raise UsageError(f"--out-dir {args.out_dir!r} is not a folder")
     if options.protect:
-        _mask(options.protect)  # fail early, once, on an unreadable mask
+        load_mask(options.protect, FILES)  # fail early, once, on an unreadable mask
 
     def listing() -> Iterator[Found | dict[str, Any]]:
         return stream_inputs(args.inputs, recursive=args.recursive, out_dir=args.out_dir)

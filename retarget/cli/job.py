@@ -1,127 +1,90 @@
-"""One image's work, locally or through a service, and its report record.
+"""The batch's one per-image worker, whatever executor runs it, and its report record.
 
-Everything here runs in batch worker processes as well as in the main process, so the
-task and its result are plain picklable data: a :class:`Task` in, a record ``dict`` (one
-line of the JSONL report) out. Per-image failures never raise out of :func:`run_task`;
-they become a record with ``status: "failed"`` and a one-line ``error``.
+Everything here runs in batch worker processes (``--jobs``), in Dask workers
+(``--cluster``) and in the main process, so the task and its result are plain picklable
+data: a :class:`~retarget.cli.plan.Task` in, a record ``dict`` (one line of the JSONL
+report) out. Per-image failures never raise out of :func:`run_task`; they become a
+record with ``status: "failed"`` and a one-line ``error``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import secrets
 import threading
 import time
 import traceback
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from retarget.cli.options import RetargetOptions
-from retarget.imageio import read_image, write_image
+from retarget.cli.options import SINGLE_THREAD_ENV, RetargetOptions
+from retarget.cli.plan import LocalFiles, Task, fill_name, make_record
+from retarget.imageio import decode_image, encode_image
 
 __all__ = [
-    "Task",
+    "LOCAL_FILES",
     "committing",
     "describe_error",
-    "fill_name",
     "is_committing",
     "load_mask",
-    "make_record",
+    "prepare_worker",
     "retarget_remote",
     "run_local",
     "run_task",
-    "write_bytes_atomically",
 ]
 
-
-@dataclass(frozen=True)
-class Task:
-    """One input of a batch and where its output goes.
-
-    ``output`` is None when the output name needs the output size (``{width}`` /
-    ``{height}`` with ``--aspect``): the worker names the file once it knows the size.
-    """
-
-    source: str
-    output: str | None
-    directory: str
-    pattern: str
-    fields: dict[str, str] = field(default_factory=dict)
-    format: str = "png"
-    overwrite: bool = False
+#: Local paths only: ``--jobs`` and ``--server`` batches, ``retarget run``.
+LOCAL_FILES = LocalFiles()
 
 
-def fill_name(pattern: str, fields: dict[str, str], width: int | str, height: int | str) -> str:
-    """The output file name from ``--name`` and the fields of one image."""
-    return pattern.format(**fields, width=width, height=height)
-
-
-def make_record(source: str, output: str | None, status: str, **values: Any) -> dict[str, Any]:
-    """A report line: ``input``, ``output``, ``status``, sizes, timings, energy, error."""
-    record: dict[str, Any] = {
-        "input": source, "output": output, "status": status, "input_size": None,
-        "output_size": None, "timings": None, "energy": None, "error": None,
-    }
-    record.update(values)
-    return record
-
-
-def describe_error(error: BaseException) -> str:
+def describe_error(error: BaseException, source: str | None = None) -> str:
     """One line for a per-image failure (library messages are kept as they are)."""
     if isinstance(error, OSError) and error.strerror:
         where = f": {error.filename}" if error.filename else ""
         return f"{error.strerror}{where}"
+    if isinstance(error, OSError):  # fsspec's bare OSErrors
+        if isinstance(error, FileNotFoundError) and source is not None:
+            return f"No such file or directory: {source}"
+        return f"{type(error).__name__}: {error}"
     if isinstance(error, ValueError):
         return str(error)
     return f"internal error: {type(error).__name__}: {error}"
 
 
 @lru_cache(maxsize=4)
-def load_mask(path: str) -> np.ndarray:
+def load_mask(source: str, files: LocalFiles = LOCAL_FILES) -> np.ndarray:
     """The ``--protect`` mask image, read once per process (never modified by callers)."""
-    return read_image(path).image
+    return decode_image(files.read(source)).image
 
 
-def run_local(image: np.ndarray, options: RetargetOptions, *, threads: int | None):
+def run_local(image: np.ndarray, options: RetargetOptions, *, threads: int | None,
+              files: LocalFiles = LOCAL_FILES):
     """:func:`retarget.pipeline.retarget` with the command line's options."""
     from retarget.pipeline import retarget
 
-    mask = load_mask(options.protect) if options.protect else None
+    mask = load_mask(options.protect, files) if options.protect else None
     return retarget(image, **options.pipeline_kwargs(), protect_mask=mask, threads=threads)
 
 
-def write_bytes_atomically(path: Path, payload: bytes) -> None:
-    """Write encoded bytes as :func:`retarget.imageio.write_image` does: temp + rename.
+def prepare_worker() -> None:
+    """Set up a process that runs one image at a time: native pools at one thread
+    (the variables for libraries not loaded yet, threadpoolctl for those loaded),
+    OpenCV at one thread, the renderer compiled before the first image."""
+    for variable, value in SINGLE_THREAD_ENV.items():
+        os.environ.setdefault(variable, value)
+    import cv2
+    from threadpoolctl import threadpool_limits
 
-    The temporary file is ``.NAME.XXXXXXXXXXXX.tmp`` beside the target (the pattern
-    ``write_image`` uses), fsynced, then renamed over ``path``; on any error or
-    interruption it is removed.
-    """
-    directory = path.parent
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    while True:
-        tmp = directory / f".{path.name[:200]}.{secrets.token_hex(6)}.tmp"
-        try:
-            fd = os.open(tmp, flags, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(payload)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    cv2.setNumThreads(1)
+    threadpool_limits(1)
+    from retarget import render
+
+    warm_up = getattr(render, "warm_up", None)
+    if warm_up is not None:
+        warm_up()
 
 
 # ------------------------------------------------------------------------------ tasks
@@ -147,61 +110,62 @@ def is_committing() -> bool:
     return _committing
 
 
-
-def run_task(task: Task, options: RetargetOptions, *, threads: int | None = 1,
-             client: Any = None, debug: bool = False,
+def run_task(task: Task, options: RetargetOptions, *, files: LocalFiles = LOCAL_FILES,
+             threads: int | None = 1, client: Any = None, debug: bool = False,
              stop: threading.Event | None = None) -> dict[str, Any]:
     """Process one batch input; never raises for a per-image failure.
 
-    With ``client`` (a :class:`retarget.cli.client.ServiceClient`) the work is sent to
-    the service; otherwise it is computed here with ``threads`` OpenCV threads.
+    The input is read and the output written through ``files``. With ``client`` (a
+    :class:`retarget.cli.client.ServiceClient`) the work is sent to the service;
+    otherwise it is computed here with ``threads`` OpenCV threads.
     """
     started = time.perf_counter()
-    output = task.output
     try:
         if client is not None:
-            record = _remote(task, options, client, stop)
+            record = _remote(task, options, files, client, stop)
         else:
-            record = _local(task, options, threads)
+            record = _local(task, options, files, threads)
     except InterruptedError:  # the batch was interrupted while this image was waiting
-        record = make_record(task.source, output, "cancelled")
+        record = make_record(task.source, task.output, "cancelled")
     except Exception as error:  # a per-image failure: reported, the batch goes on
-        record = make_record(task.source, output, "failed", error=describe_error(error))
+        record = make_record(task.source, task.output, "failed",
+                             error=describe_error(error, task.source))
         if debug:
             record["traceback"] = traceback.format_exc()
     record["seconds"] = round(time.perf_counter() - started, 6)
     return record
 
 
-def _output_path(task: Task, width: int, height: int) -> Path:
+def _output(task: Task, files: LocalFiles, width: int, height: int) -> str:
     if task.output is not None:
-        return Path(task.output)
-    return Path(task.directory) / fill_name(task.pattern, task.fields, width, height)
+        return task.output
+    return files.join(task.directory, fill_name(task.pattern, task.fields, width, height))
 
 
-def _local(task: Task, options: RetargetOptions, threads: int | None) -> dict[str, Any]:
+def _local(task: Task, options: RetargetOptions, files: LocalFiles,
+           threads: int | None) -> dict[str, Any]:
     from retarget.pipeline import target_size
 
     tic = time.perf_counter()
-    decoded = read_image(task.source)
+    decoded = decode_image(files.read(task.source))
     read_seconds = time.perf_counter() - tic
     in_size = [decoded.width, decoded.height]
     if task.output is None:
         width, height = target_size(decoded.width, decoded.height, aspect=options.aspect,
                                     size=options.size)
-        path = _output_path(task, width, height)
-        if path.exists() and not task.overwrite:
-            return make_record(task.source, str(path), "skipped", input_size=in_size)
-    result = run_local(decoded.image, options, threads=threads)
+        output = _output(task, files, width, height)
+        if files.exists(output) and not task.overwrite:
+            return make_record(task.source, output, "skipped", input_size=in_size)
+    result = run_local(decoded.image, options, threads=threads, files=files)
     rows, cols = result.image.shape[:2]
-    path = _output_path(task, cols, rows)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    output = _output(task, files, cols, rows)
     with committing():
         tic = time.perf_counter()
-        write_image(path, result.image, task.format, options.quality_for(task.format))
+        files.write(output, encode_image(result.image, task.format,
+                                         quality=options.quality_for(task.format)))
         timings = {"read": read_seconds, **result.timings, "write": time.perf_counter() - tic}
         return make_record(
-            task.source, str(path), "ok", input_size=in_size, output_size=[cols, rows],
+            task.source, output, "ok", input_size=in_size, output_size=[cols, rows],
             timings=_rounded(timings), energy=result.energy, diagnostics=result.diagnostics,
         )
 
@@ -217,10 +181,8 @@ def retarget_remote(client: Any, data: bytes, name: str, options: RetargetOption
     TIFF and BMP, which the service does not encode, come back as PNG and are re-encoded
     here (losslessly), so that ``--server`` writes what local processing would.
     """
-    from retarget.imageio import decode_image, encode_image
-
     wanted = fmt if fmt in SERVICE_FORMATS else "png"
-    mask = Path(options.protect).read_bytes() if options.protect else None
+    mask = LOCAL_FILES.read(options.protect) if options.protect else None
     reply = client.retarget(data, name, options.form_fields(wanted), mask=mask)
     payload = reply.image
     if wanted != fmt:
@@ -228,27 +190,26 @@ def retarget_remote(client: Any, data: bytes, name: str, options: RetargetOption
     return payload, reply
 
 
-def _remote(task: Task, options: RetargetOptions, client: Any,
+def _remote(task: Task, options: RetargetOptions, files: LocalFiles, client: Any,
             stop: threading.Event | None) -> dict[str, Any]:
     from retarget.cli.client import probe_size
 
-    data = Path(task.source).read_bytes()
-    payload, reply = retarget_remote(client, data, Path(task.source).name, options,
+    data = files.read(task.source)
+    payload, reply = retarget_remote(client, data, os.path.basename(task.source), options,
                                      task.format)
     if stop is not None and stop.is_set():
         return make_record(task.source, task.output, "cancelled")  # not written
     input_size = probe_size(data)
-    path = _output_path(task, reply.width, reply.height)
-    if task.output is None and path.exists() and not task.overwrite:
-        return make_record(task.source, str(path), "skipped", input_size=input_size)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    output = _output(task, files, reply.width, reply.height)
+    if task.output is None and files.exists(output) and not task.overwrite:
+        return make_record(task.source, output, "skipped", input_size=input_size)
     with committing():
         tic = time.perf_counter()
-        write_bytes_atomically(path, payload)
+        files.write(output, payload)
         timings = {**reply.timings, "request": reply.seconds,
                    "write": time.perf_counter() - tic}
         return make_record(
-            task.source, str(path), "ok", input_size=input_size,
+            task.source, output, "ok", input_size=input_size,
             output_size=[reply.width, reply.height], timings=_rounded(timings),
             energy=reply.energy, diagnostics=reply.diagnostics, attempts=reply.attempts,
         )

@@ -20,13 +20,14 @@ from retarget.mesh import MESH_KINDS
 __all__ = [
     "CANONICAL_EXTENSION",
     "EXTENSION_FORMATS",
+    "IMAGE_SUFFIXES",
     "QUALITY_FORMATS",
+    "SINGLE_THREAD_ENV",
     "RetargetOptions",
     "UsageError",
     "add_retarget_arguments",
     "add_server_arguments",
     "format_from_suffix",
-    "sniff_format",
 ]
 
 #: File extensions (lower case, no dot) of the formats :mod:`retarget.imageio` handles.
@@ -40,6 +41,16 @@ CANONICAL_EXTENSION: dict[str, str] = {
 }
 #: Formats that take a ``quality``.
 QUALITY_FORMATS = ("jpeg", "webp")
+#: The file suffixes a batch takes from folders and globs.
+IMAGE_SUFFIXES = frozenset("." + ext for ext in EXTENSION_FORMATS)
+#: Environment of processes that run one image at a time (batch and service workers):
+#: native thread pools at one thread. Read by the libraries when they load, so it is
+#: set before a worker process starts (threadpoolctl caps the pools already loaded).
+SINGLE_THREAD_ENV = {
+    "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+    "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
+    "OPENCV_FOR_THREADS_NUM": "1",
+}
 
 
 class UsageError(Exception):
@@ -49,21 +60,6 @@ class UsageError(Exception):
 def format_from_suffix(suffix: str) -> str | None:
     """The format named by a file extension (``".JPG"`` -> ``"jpeg"``), or None."""
     return EXTENSION_FORMATS.get(suffix.lower().lstrip("."))
-
-
-def sniff_format(head: bytes) -> str | None:
-    """The image format from a file's first bytes (magic numbers), or None."""
-    if head.startswith(b"\xff\xd8\xff"):
-        return "jpeg"
-    if head.startswith(b"\x89PNG\r\n\x1a\n"):
-        return "png"
-    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
-        return "webp"
-    if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
-        return "tiff"
-    if head.startswith(b"BM"):
-        return "bmp"
-    return None
 
 
 @dataclass(frozen=True)

@@ -11,15 +11,15 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from retarget.cli.job import retarget_remote, run_local, write_bytes_atomically
+from retarget.cli.job import retarget_remote, run_local
 from retarget.cli.options import (
     RetargetOptions,
     UsageError,
     add_retarget_arguments,
     add_server_arguments,
     format_from_suffix,
-    sniff_format,
 )
+from retarget.imageio import sniff_format, write_bytes_atomically
 
 __all__ = ["add_parser", "importance_image", "run_one"]
 
@@ -110,7 +110,7 @@ def _write(output: str, payload: bytes, sink: BinaryIO | None) -> None:
         sink.write(payload)
         sink.flush()
     else:
-        write_bytes_atomically(Path(output), payload)
+        write_bytes_atomically(output, payload)
 
 
 def _local(args: argparse.Namespace, options: RetargetOptions, data: bytes, fmt: str,
