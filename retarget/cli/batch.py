@@ -250,13 +250,18 @@ def run_batch(args: argparse.Namespace) -> int:
     out_dir = Path(args.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out-dir {args.out_dir!r} is not a folder")
-    client = None
-    stop = threading.Event()
-    if args.server:
-        from retarget.cli.client import ServiceClient
+    if not args.server:
+        return _run_local_listing(args, options, out_dir, None)
+    from retarget.cli.client import ServiceClient
 
-        client = ServiceClient(args.server, timeout=args.timeout, retries=args.retries,
-                               stop=stop)
+    with ServiceClient(args.server, timeout=args.timeout, retries=args.retries) as client:
+        return _run_local_listing(args, options, out_dir, client)
+
+
+def _run_local_listing(args: argparse.Namespace, options: RetargetOptions, out_dir: Path,
+                       client: Any) -> int:
+    """List, plan and run the inputs with one of :data:`EXECUTORS`."""
+    stop = client.stop if client is not None else threading.Event()
     if options.protect:
         _check_mask(options.protect, remote=client is not None)
     found, bad = discover(args.inputs, recursive=args.recursive, out_dir=out_dir)

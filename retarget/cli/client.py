@@ -1,29 +1,31 @@
-"""A small client of the retarget HTTP service (``POST /retarget``), on the standard library.
+"""A small client of the retarget HTTP service (``POST /retarget``), on httpx.
 
 The request is a multipart form (the ``image`` file, an optional ``protect_mask`` file and
-the option fields) sent with ``Accept: application/json``, so that the answer carries the
-energy, timings and diagnostics beside the image (base64). Overload (503, 429) and
-gateway errors (502, 504) and refused or reset connections are retried a bounded number
-of times, waiting what ``Retry-After`` says (capped) or an exponential backoff. Any other
-error status becomes a :class:`ServiceError` with the problem's ``detail``.
+the option fields, encoded by httpx) sent with ``Accept: application/json``, so that the
+answer carries the energy, timings and diagnostics beside the image (base64). One
+``httpx.Client`` per :class:`ServiceClient` keeps its connections alive between requests
+and is safe to share between threads (``--server`` with ``--jobs``). Overload (503, 429)
+and gateway errors (502, 504) and refused or reset connections are retried a bounded
+number of times, waiting what ``Retry-After`` says (capped) or an exponential backoff,
+and a set ``stop`` event ends the wait. Any other error status becomes a
+:class:`ServiceError` with the problem's ``detail``.
 """
 
 from __future__ import annotations
 
 import base64
 import email.utils
-import http.client
+import http
 import io
 import json
 import random
-import secrets
 import threading
 import time
-import urllib.error
 import urllib.parse
-import urllib.request
 from dataclasses import dataclass, field
 from typing import Any
+
+import httpx
 
 __all__ = ["Reply", "ServiceClient", "ServiceError", "probe_size"]
 
@@ -89,70 +91,61 @@ class ServiceClient:
         self.timeout = float(timeout)
         self.retries = int(retries)
         self.stop = stop or threading.Event()
+        self._http = httpx.Client(timeout=self.timeout)
+
+    def close(self) -> None:
+        """Close the kept-alive connections."""
+        self._http.close()
+
+    def __enter__(self) -> ServiceClient:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ public
 
     def check_reachable(self) -> None:
         """Raise :class:`ServiceError` if nothing answers at the URL (any status is fine)."""
-        request = urllib.request.Request(self.base + "/readyz", method="GET")
         try:
-            with urllib.request.urlopen(request, timeout=min(self.timeout, 10.0)):
-                return
-        except urllib.error.HTTPError:
-            return  # it answered; not ready or no such route is for the real requests
-        except (urllib.error.URLError, OSError, http.client.HTTPException) as error:
+            self._http.get(self.base + "/readyz", timeout=min(self.timeout, 10.0))
+        except httpx.TransportError as error:
             raise ServiceError(f"cannot reach the retarget service at {self.base}: "
                                f"{_reason(error)}") from None
 
     def retarget(self, image: bytes, filename: str, fields: dict[str, str], *,
                  mask: bytes | None = None) -> Reply:
         """Retarget encoded image bytes; ``fields`` are the form's option fields."""
-        files = [("image", filename, image)]
+        files = {"image": (filename, image, "application/octet-stream")}
         if mask is not None:
-            files.append(("protect_mask", "mask", mask))
-        body, content_type = _multipart(fields, files)
-        headers = {"Content-Type": content_type, "Accept": "application/json"}
+            files["protect_mask"] = ("mask", mask, "application/octet-stream")
         started = time.perf_counter()
         attempt = 0
         while True:
             attempt += 1
             wait: float | None
             try:
-                status, reply_headers, payload = self._post(body, headers)
-            except (urllib.error.URLError, ConnectionError, http.client.HTTPException) as error:
-                if isinstance(getattr(error, "reason", None), TimeoutError):
-                    raise ServiceError(f"no answer from {self.endpoint} within "
-                                       f"{self.timeout:g} s") from None
+                answer = self._http.post(self.endpoint, data=fields, files=files,
+                                         headers={"Accept": "application/json"})
+            except httpx.TimeoutException:
+                raise ServiceError(f"no answer from {self.endpoint} within "
+                                   f"{self.timeout:g} s") from None
+            except httpx.TransportError as error:  # refused, reset, closed early
                 if attempt > self.retries:
                     raise ServiceError(f"cannot reach the retarget service at {self.base}: "
                                        f"{_reason(error)}") from None
                 wait = None
-            except TimeoutError:
-                raise ServiceError(f"no answer from {self.endpoint} within "
-                                   f"{self.timeout:g} s") from None
             else:
-                if status == 200:
-                    return _reply(payload, reply_headers, attempt,
-                                  time.perf_counter() - started)
-                if status not in RETRY_STATUSES or attempt > self.retries:
-                    raise ServiceError(_problem_message(status, payload, attempt), status)
-                wait = _retry_after(reply_headers.get("Retry-After"))
+                if answer.status_code == 200:
+                    return _reply(answer.content, attempt, time.perf_counter() - started)
+                if answer.status_code not in RETRY_STATUSES or attempt > self.retries:
+                    raise ServiceError(_problem_message(answer.status_code, answer.content,
+                                                        attempt), answer.status_code)
+                wait = _retry_after(answer.headers.get("Retry-After"))
             if wait is None:
                 wait = min(0.25 * 2 ** (attempt - 1), 8.0) * (0.5 + random.random())
             if self.stop.wait(min(wait, MAX_WAIT)):
                 raise InterruptedError("interrupted")
-
-    # ------------------------------------------------------------------ private
-
-    def _post(self, body: bytes, headers: dict[str, str]) -> tuple[int, Any, bytes]:
-        request = urllib.request.Request(self.endpoint, data=body, headers=headers,
-                                         method="POST")
-        try:
-            with urllib.request.urlopen(request, timeout=self.timeout) as answer:
-                return answer.status, answer.headers, answer.read()
-        except urllib.error.HTTPError as error:
-            with error:
-                return error.code, error.headers, error.read()
 
 
 def probe_size(data: bytes) -> list[int] | None:
@@ -169,25 +162,6 @@ def probe_size(data: bytes) -> list[int] | None:
 
 
 # ---------------------------------------------------------------------- helpers
-
-
-def _multipart(fields: dict[str, str],
-               files: list[tuple[str, str, bytes]]) -> tuple[bytes, str]:
-    boundary = "retarget-" + secrets.token_hex(16)
-    out = io.BytesIO()
-    for name, value in fields.items():
-        out.write(f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"\r\n\r\n'
-                  .encode())
-        out.write(str(value).encode() + b"\r\n")
-    for name, filename, data in files:
-        safe = "".join(c if c.isascii() and c.isprintable() and c not in '"\\' else "_"
-                       for c in filename) or "image"
-        out.write(f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"; '
-                  f'filename="{safe}"\r\nContent-Type: application/octet-stream\r\n\r\n'
-                  .encode())
-        out.write(data + b"\r\n")
-    out.write(f"--{boundary}--\r\n".encode())
-    return out.getvalue(), f"multipart/form-data; boundary={boundary}"
 
 
 def _retry_after(value: str | None) -> float | None:
@@ -220,7 +194,7 @@ def _problem_message(status: int, payload: bytes, attempts: int) -> str:
     return f"server answered {status} {phrase}{tries}" + (f": {detail}" if detail else "")
 
 
-def _reply(payload: bytes, headers: Any, attempts: int, seconds: float) -> Reply:
+def _reply(payload: bytes, attempts: int, seconds: float) -> Reply:
     try:
         answer = json.loads(payload)
         image = base64.b64decode(answer["image_base64"], validate=True)
@@ -237,7 +211,10 @@ def _reply(payload: bytes, headers: Any, attempts: int, seconds: float) -> Reply
 
 
 def _reason(error: BaseException) -> str:
-    reason = getattr(error, "reason", None) or error
-    if isinstance(reason, OSError) and reason.strerror:
-        return reason.strerror
-    return str(reason) or type(reason).__name__
+    """The operating system's words for a transport error, e.g. "Connection refused"."""
+    cause: BaseException | None = error
+    while cause is not None:
+        if isinstance(cause, OSError) and cause.strerror:
+            return cause.strerror
+        cause = cause.__cause__ or cause.__context__
+    return str(error) or type(error).__name__

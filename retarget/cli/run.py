@@ -149,9 +149,9 @@ def _remote(args: argparse.Namespace, options: RetargetOptions, data: bytes, fmt
             output: str, sink: BinaryIO | None) -> dict[str, Any]:
     from retarget.cli.client import ServiceClient, probe_size
 
-    client = ServiceClient(args.server, timeout=args.timeout, retries=args.retries)
     name = "stdin" if args.image == "-" else Path(args.image).name
-    payload, reply = retarget_remote(client, data, name, options, fmt)
+    with ServiceClient(args.server, timeout=args.timeout, retries=args.retries) as client:
+        payload, reply = retarget_remote(client, data, name, options, fmt)
     _write(output, payload, sink)
     if args.show_mesh:
         _remote_mesh(args.show_mesh, reply)
