@@ -587,14 +587,20 @@ def _decode(data: bytes, fmt: str, max_pixels: int, max_side: int) -> DecodedIma
             pixels, mode = _decode_tifffile(data, im.tag_v2[256], im.tag_v2[257])
             orientation = _orientation(im.getexif())
         else:
+            orientation = _orientation(im.getexif())  # before load(), which may drop it
             im.load()
             pixels, mode = _pillow_pixels(im), im.mode
-            orientation = _orientation(im.getexif())
+            # recent Pillow (13 here) orients TIFF pixels in load() and drops the tag
+            upright = fmt == "tiff" and _ORIENTATION_TAG not in im.tag_v2
+            return _result(pixels, fmt, orientation, frames, mode, upright=upright)
     return _result(pixels, fmt, orientation, frames, mode)
 
 
-def _result(pixels: np.ndarray, fmt: str, orientation: int, frames: int, mode: str) -> DecodedImage:
-    pixels = np.array(_orient(pixels, orientation), order="C")  # own, writable, contiguous
+def _result(pixels: np.ndarray, fmt: str, orientation: int, frames: int, mode: str, *,
+            upright: bool = False) -> DecodedImage:
+    if not upright:
+        pixels = _orient(pixels, orientation)
+    pixels = np.array(pixels, order="C")  # own, writable, contiguous
     return DecodedImage(
         image=pixels,
         format=fmt,

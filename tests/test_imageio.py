@@ -541,6 +541,16 @@ def test_tiff_orientation_tag_applied():
     np.testing.assert_array_equal(decoded.image, np.rot90(stored, 1))  # counter-clockwise
 
 
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_tiff_orientation_reported_and_applied_once(orientation):
+    stored = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    data = pil_bytes(Image.fromarray(stored), "TIFF", tiffinfo={0x0112: orientation})
+    decoded = decode_image(data)
+    assert decoded.orientation == orientation
+    expected = np.asarray(ImageOps.exif_transpose(Image.open(io.BytesIO(data))))
+    np.testing.assert_array_equal(decoded.image, expected)
+
+
 def test_png_exif_orientation_applied_8_and_16_bit():
     rgb16 = RNG.integers(0, 65536, (4, 6, 3), dtype=np.uint16)
     decoded = decode_image(with_png_exif(encode_image(rgb16, "png"), 6))
