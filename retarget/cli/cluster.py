@@ -116,8 +116,8 @@ FILES = Files()
 
 
 def _key(location: Location, path: str) -> str:
-    """A comparable identity of a file: protocol and normalised path."""
-    return f"{location.protocol}://{posixpath.normpath(path)}"
+    """A listed file's identity, as listed (symbolic links are not followed)."""
+    return location.key(path, resolve=False)
 
 
 # -------------------------------------------------------------------------- listing

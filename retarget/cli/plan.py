@@ -126,10 +126,11 @@ class Location:
         """The filesystem's path of ``relative`` (posix) under this location."""
         return posixpath.normpath(posixpath.join(self.path, relative)) if relative else self.path
 
-    def key(self, path: str | None = None) -> str:
-        """A comparable identity of ``path`` (default: this location) on its filesystem."""
+    def key(self, path: str | None = None, *, resolve: bool = True) -> str:
+        """A comparable identity of ``path`` (default: this location) on its filesystem:
+        protocol and normalised path, or the real path of a local file (``resolve``)."""
         path = self.path if path is None else path
-        if self.local:
+        if resolve and self.local:
             return Path(path).resolve().as_posix()
         return f"{self.protocol}://{posixpath.normpath(path)}"
 
