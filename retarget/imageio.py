@@ -81,7 +81,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import tifffile
 from PIL import (
     BmpImagePlugin,
     Image,
@@ -655,6 +654,8 @@ def _decode_opencv(data: bytes, width: int, height: int) -> np.ndarray:
 
 def _decode_tifffile(data: bytes, width: int, height: int) -> tuple[np.ndarray, str]:
     """The first page of a 16-bit colour TIFF, as stored (tifffile ignores orientation)."""
+    import tifffile  # here: about 0.1 s to import, for these files only
+
     with tifffile.TiffFile(io.BytesIO(data)) as tif:
         page = tif.pages.first
         pixels = page.asarray()

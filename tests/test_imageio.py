@@ -309,7 +309,7 @@ def test_bomb_refused_before_any_decoder_runs(monkeypatch):
 
     monkeypatch.setattr(ImageFile.ImageFile, "load", explode)
     monkeypatch.setattr(cv2, "imdecode", explode)
-    monkeypatch.setattr(imageio.tifffile, "TiffFile", explode)
+    monkeypatch.setattr(pytest.importorskip("tifffile"), "TiffFile", explode)
     with pytest.raises(ImageTooLargeError, match="max_side"):
         decode_image(png_bomb())
     with pytest.raises(ImageTooLargeError, match="max_pixels"):
