@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -106,3 +107,20 @@ def test_local_files_write_whole_files(tmp_path: Path):
     assert files.head(str(tmp_path / "missing"), 3) == b""
     assert [p.name for p in target.parent.iterdir()] == ["x.bin"]  # no temp file left
     assert files == LocalFiles() and hash(files) == hash(LocalFiles())  # cache keys
+
+
+@pytest.mark.parametrize("fmt", ["TIFF", "JPEG", "PNG", "WEBP"])
+@pytest.mark.parametrize("orientation", [1, 6, 8])
+def test_probe_size_is_the_decoded_size(fmt, orientation):
+    """``--server`` reports the input size from the header: the size decoding gives."""
+    from PIL import Image
+
+    from retarget.cli.client import probe_size
+    from retarget.imageio import decode_image
+
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    out = io.BytesIO()
+    Image.fromarray(np.zeros((4, 6, 3), np.uint8)).save(out, fmt, exif=exif)
+    decoded = decode_image(out.getvalue())
+    assert probe_size(out.getvalue()) == [decoded.width, decoded.height]

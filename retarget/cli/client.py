@@ -156,6 +156,8 @@ def probe_size(data: bytes) -> list[int] | None:
         with Image.open(io.BytesIO(data)) as im:
             width, height = im.size
             orientation = im.getexif().get(0x0112, 1)
+            if im.format == "TIFF":  # recent Pillow reports a TIFF's size upright already
+                width, height = im.tag_v2.get(256, width), im.tag_v2.get(257, height)
     except Exception:
         return None
     return [height, width] if orientation in (5, 6, 7, 8) else [width, height]
