@@ -18,11 +18,12 @@ Plan, then run:
    ``--jobs 1``    :func:`_run_here`       in this process, single-threaded
    ``--jobs N``    :func:`_run_processes`  in N spawned processes, single-threaded
    ``--server``    :func:`_run_threads`    in N threads, each sending its image
-   ``--cluster``   ``cluster.drive``       on Dask workers (paths or fsspec URLs)
+   ``--cluster``   ``_run_on_cluster``     on Dask workers (paths or fsspec URLs)
    ==============  ======================  ========================================
 
-   The first three are :data:`EXECUTORS`, called as ``executor(tasks, run)`` with a
-   :class:`Run`; the cluster lists and plans lazily (:mod:`retarget.cli.cluster`).
+   They are :data:`EXECUTORS`, each called as ``executor(tasks, run)`` with a
+   :class:`~retarget.cli.job.Run`; for the cluster, ``tasks`` is a lazy stream, listed
+   and planned as it is consumed (:mod:`retarget.cli.cluster`).
 
 Outputs are written with temp + rename, so an interrupted batch leaves only complete
 files. Ctrl-C stops submitting, cancels what is queued, terminates the running workers
@@ -44,7 +45,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import (
     FIRST_COMPLETED,
     Future,
@@ -53,11 +54,18 @@ from concurrent.futures import (
     wait,
 )
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from retarget.cli.job import LOCAL_FILES, is_committing, load_mask, prepare_worker, run_task
+from retarget.cli.job import (
+    LOCAL_FILES,
+    Executor,
+    Run,
+    is_committing,
+    load_mask,
+    prepare_worker,
+    run_task,
+)
 from retarget.cli.options import (
     IMAGE_SUFFIXES,
     SINGLE_THREAD_ENV,
@@ -219,23 +227,6 @@ def _folder_images(folder: Path, recursive: bool, out_dir: Path) -> Iterator[tup
 # -------------------------------------------------------------------------- running
 
 
-@dataclass(frozen=True)
-class Run:
-    """What every executor is given besides the tasks."""
-
-    options: RetargetOptions
-    jobs: int  # images at once
-    debug: bool
-    finish: Callable[[dict[str, Any]], None]  # takes every record once
-    client: Any = None  # --server: a ServiceClient
-    stop: threading.Event = field(default_factory=threading.Event)  # --server: Ctrl-C
-
-
-#: An executor runs ``run_task`` on every task and finishes its record; False when
-#: interrupted.
-Executor = Callable[[list[Task], Run], bool]
-
-
 def run_batch(args: argparse.Namespace) -> int:
     """The ``batch`` command; returns the exit status."""
     options = RetargetOptions.from_args(args)
@@ -246,7 +237,8 @@ def run_batch(args: argparse.Namespace) -> int:
         require_distributed()
         from retarget.cli.cluster import run_cluster_batch
 
-        return run_cluster_batch(args, options, lambda total: Reporter(args, total))
+        return run_cluster_batch(args, options, lambda total: Reporter(args, total),
+                                 EXECUTORS["cluster"])
     out_dir = Path(args.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out-dir {args.out_dir!r} is not a folder")
@@ -347,7 +339,7 @@ def _check_mask(path: str, *, remote: bool) -> None:
         load_mask(path)
 
 
-def _run_here(tasks: list[Task], run: Run) -> bool:
+def _run_here(tasks: Iterable[Task], run: Run) -> bool:
     """``--jobs 1``: one image after the other in this process, single-threaded.
 
     Ctrl-C interrupts the running image (its temporary file is removed), except while
@@ -379,7 +371,7 @@ def _run_here(tasks: list[Task], run: Run) -> bool:
     return True
 
 
-def _run_threads(tasks: list[Task], run: Run) -> bool:
+def _run_threads(tasks: Iterable[Task], run: Run) -> bool:
     """``--server``: ``jobs`` requests in flight.
 
     On Ctrl-C, queued requests are cancelled, waits between retries end, and answers
@@ -414,7 +406,7 @@ def _finish_completed(pending: dict[Future, Task],
     return True
 
 
-def _run_processes(tasks: list[Task], run: Run) -> bool:
+def _run_processes(tasks: Iterable[Task], run: Run) -> bool:
     """``jobs`` worker processes.
 
     A worker that dies (say, out of memory) breaks the pool: the images it was running
@@ -454,13 +446,23 @@ def _run_processes(tasks: list[Task], run: Run) -> bool:
     return True
 
 
-#: The executors of a local listing, by mode (see the module docstring).
+def _run_on_cluster(tasks: Iterable[Task | dict[str, Any]], run: Run) -> bool:
+    """``--cluster``: :func:`retarget.cli.cluster.run_on_cluster` (imported on use:
+    distributed is optional and slow to import)."""
+    from retarget.cli.cluster import run_on_cluster
+
+    return run_on_cluster(tasks, run)
+
+
+#: The executors, by mode (see the module docstring): the same tasks, the same
+#: ``run_task``, four places to run it.
 EXECUTORS: dict[str, Executor] = {
     "here": _run_here, "processes": _run_processes, "server": _run_threads,
+    "cluster": _run_on_cluster,
 }
 
 
-def _drive(tasks: list[Task], submit: Callable[[Task], Future], jobs: int,
+def _drive(tasks: Iterable[Task], submit: Callable[[Task], Future], jobs: int,
            finish: Callable[[dict[str, Any]], None],
            pending: dict[Future, Task]) -> tuple[list[Task], list[Task]]:
     """Keep ``2 * jobs`` tasks submitted until all are done.

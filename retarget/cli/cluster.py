@@ -52,7 +52,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from retarget.cli.job import describe_error, load_mask, prepare_worker, run_task
+from retarget.cli.job import (
+    Executor,
+    Run,
+    describe_error,
+    load_mask,
+    prepare_worker,
+    run_task,
+)
 from retarget.cli.options import (
     IMAGE_SUFFIXES,
     SINGLE_THREAD_ENV,
@@ -80,6 +87,7 @@ __all__ = [
     "process",
     "require_distributed",
     "run_cluster_batch",
+    "run_on_cluster",
     "stream_inputs",
 ]
 
@@ -458,12 +466,29 @@ def drive(client: Any, items: Iterable[Task | dict[str, Any]],
         raise
 
 
+def run_on_cluster(tasks: Iterable[Task | dict[str, Any]], run: Run) -> bool:
+    """The ``--cluster`` executor: :func:`process` on the workers of ``run.client`` (a
+    ``distributed.Client``), through :func:`drive`; False when interrupted."""
+    client = run.client
+
+    def submit(task: Task) -> Any:
+        return client.submit(process, task, run.options, run.debug, pure=False,
+                             key=f"retarget-{os.urandom(8).hex()}")
+
+    try:
+        drive(client, tasks, run.finish, submit=submit)
+    except KeyboardInterrupt:
+        return False
+    return True
+
+
 def run_cluster_batch(args: argparse.Namespace, options: RetargetOptions,
-                      reporter_factory: Callable[[int], Any]) -> int:
+                      reporter_factory: Callable[[int], Any],
+                      executor: Executor = run_on_cluster) -> int:
     """``retarget batch --cluster``; returns the exit status.
 
     ``reporter_factory(total)`` gives the batch's report / progress / summary object
-    (:class:`retarget.cli.batch.Reporter`).
+    (:class:`retarget.cli.batch.Reporter`); ``executor`` runs the planned stream.
     """
     require_distributed()
     if args.server:
@@ -491,17 +516,11 @@ def run_cluster_batch(args: argparse.Namespace, options: RetargetOptions,
     client, cluster = connect(args.cluster)
     try:
         reporter = reporter_factory(total)
-        interrupted = False
-        debug = bool(args.debug)
         items = plan_stream(listing(), options, out_dir=args.out_dir, pattern=args.name,
                             overwrite=args.overwrite)
-
-        def submit(task: Task) -> Any:
-            return client.submit(process, task, options, debug, pure=False,
-                                 key=f"retarget-{os.urandom(8).hex()}")
-
+        run = Run(options, _threads(client), bool(args.debug), reporter.finish, client)
         try:
-            drive(client, items, reporter.finish, submit=submit)
+            interrupted = not executor(items, run)
         except KeyboardInterrupt:
             interrupted = True
         finally:

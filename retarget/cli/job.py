@@ -14,7 +14,8 @@ import os
 import threading
 import time
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
@@ -26,6 +27,8 @@ from retarget.imageio import decode_image, encode_image
 
 __all__ = [
     "LOCAL_FILES",
+    "Executor",
+    "Run",
     "committing",
     "describe_error",
     "is_committing",
@@ -38,6 +41,23 @@ __all__ = [
 
 #: Local paths only: ``--jobs`` and ``--server`` batches, ``retarget run``.
 LOCAL_FILES = LocalFiles()
+
+
+@dataclass(frozen=True)
+class Run:
+    """What every executor is given besides the tasks."""
+
+    options: RetargetOptions
+    jobs: int  # images at once
+    debug: bool
+    finish: Callable[[dict[str, Any]], None]  # takes every record once
+    client: Any = None  # --server: a ServiceClient; --cluster: a distributed.Client
+    stop: threading.Event = field(default_factory=threading.Event)  # --server: Ctrl-C
+
+
+#: An executor runs :func:`run_task` on every task and finishes every record; it returns
+#: False when interrupted. (The cluster's also finishes records found among the tasks.)
+Executor = Callable[[Iterable[Task], Run], bool]
 
 
 def describe_error(error: BaseException, source: str | None = None) -> str:
