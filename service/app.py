@@ -18,6 +18,7 @@ import cv2
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from fastapi.staticfiles import StaticFiles
+from prometheus_client import CollectorRegistry
 from pydantic.json_schema import models_json_schema
 
 from retarget import __version__
@@ -52,7 +53,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     pool = WorkerPool(settings.workers, settings.queue_size, kind=settings.pool,
                       retry_after=settings.retry_after)
-    service_metrics = Metrics()
+    registry = CollectorRegistry()  # this app's metrics only, not the process-global one
+    service_metrics = Metrics(registry)
     state = ServiceState(settings=settings, pool=pool, metrics=service_metrics)
 
     @contextlib.asynccontextmanager
@@ -83,15 +85,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     application.state.service = state
     install_error_handlers(application)
-    for module in (retarget, importance, health, metrics, page):
-        application.include_router(module.router)
+    routers = [module.router for module in (retarget, importance, health, metrics, page)]
+    for router in routers:
+        application.include_router(router)
     application.mount("/static", StaticFiles(directory=page.static_dir(settings.static_dir),
                                               check_dir=False), name="static")
 
     # outermost last: metrics see everything, including the body limit's 413
     application.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    # the routers' own routes: FastAPI (0.16x) wraps included routers in objects without
+    # a path, so a request refused before routing would be counted as "unmatched"
     application.add_middleware(RequestMetricsMiddleware, metrics=service_metrics,
-                               routes=lambda: application.router.routes)
+                               routes=lambda: [route for router in routers
+                                               for route in router.routes])
 
     service_metrics.gauge("retarget_queue_depth", "Jobs waiting for a worker.",
                           lambda: pool.queued)

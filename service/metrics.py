@@ -1,4 +1,4 @@
-"""Prometheus metrics, kept in memory and written in the text exposition format by hand.
+"""Prometheus metrics through ``prometheus_client``, in a registry owned by each app.
 
 =============================================  ==========  ==================================
 Metric                                         Type        Labels
@@ -20,133 +20,71 @@ Metric                                         Type        Labels
 ``route`` is the route's path template (``/retarget``), ``unmatched`` for unknown paths,
 so the label set stays small whatever clients send. One process, one set of numbers:
 with several replicas, Prometheus scrapes and sums each.
+
+Each `Metrics` has its own ``CollectorRegistry`` (not the library's global one), so two
+apps in one process (the tests make many) count apart. The ``_created`` series that
+``prometheus_client`` adds to counters and histograms are disabled: in the 0.0.4 text
+format served here they are extra gauge families (``retarget_http_requests_created``...),
+one per label set, that the hand-written exposition never had and that scrapers would
+store as new series; `disable_created_metrics` is process-wide, which is fine for the
+service process that owns it.
 """
 
 from __future__ import annotations
 
-import math
-import threading
-from bisect import bisect_left
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 
-__all__ = ["CONTENT_TYPE", "Metrics"]
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client import disable_created_metrics as _disable_created_metrics
+from prometheus_client.exposition import CONTENT_TYPE_PLAIN_0_0_4
 
-CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+__all__ = ["BUCKETS", "CONTENT_TYPE", "Metrics"]
+
+_disable_created_metrics()
+
+#: The text exposition format 0.0.4, which `generate_latest` writes.
+CONTENT_TYPE = CONTENT_TYPE_PLAIN_0_0_4
 
 #: Request / stage duration buckets, seconds.
 BUCKETS: tuple[float, ...] = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0,
                               30.0, 60.0)
 
 
-def _escape(value: str) -> str:
-    return value.replace("\\", "\\\\").replace("\n", "\\n").replace('"', '\\"')
-
-
-def _labels(names: Sequence[str], values: Sequence[str], extra: str = "") -> str:
-    parts = [f'{name}="{_escape(value)}"' for name, value in zip(names, values, strict=True)]
-    if extra:
-        parts.append(extra)
-    return "{" + ",".join(parts) + "}" if parts else ""
-
-
-def _number(value: float) -> str:
-    if math.isinf(value):
-        return "+Inf" if value > 0 else "-Inf"
-    if value == int(value) and abs(value) < 1e15:
-        return str(int(value))
-    return repr(float(value))
-
-
-class _Counter:
-    def __init__(self, name: str, doc: str, labelnames: Sequence[str]) -> None:
-        self.name, self.doc, self.labelnames = name, doc, tuple(labelnames)
-        self.values: dict[tuple[str, ...], float] = {}
-
-    def inc(self, *labels: str, amount: float = 1.0) -> None:
-        self.values[labels] = self.values.get(labels, 0.0) + amount
-
-    def lines(self) -> Iterable[str]:
-        yield f"# HELP {self.name} {self.doc}"
-        yield f"# TYPE {self.name} counter"
-        for labels, value in sorted(self.values.items()):
-            yield f"{self.name}{_labels(self.labelnames, labels)} {_number(value)}"
-
-
-class _Histogram:
-    def __init__(self, name: str, doc: str, labelnames: Sequence[str],
-                 buckets: Sequence[float] = BUCKETS) -> None:
-        self.name, self.doc, self.labelnames = name, doc, tuple(labelnames)
-        self.buckets = tuple(buckets)
-        self.series: dict[tuple[str, ...], list[float]] = {}  # counts per bucket, +Inf, sum
-
-    def observe(self, value: float, *labels: str) -> None:
-        series = self.series.setdefault(labels, [0.0] * (len(self.buckets) + 2))
-        series[bisect_left(self.buckets, value)] += 1  # the first bucket with le >= value
-        series[-1] += value
-
-    def lines(self) -> Iterable[str]:
-        yield f"# HELP {self.name} {self.doc}"
-        yield f"# TYPE {self.name} histogram"
-        for labels, series in sorted(self.series.items()):
-            cumulative = 0.0
-            for bound, count in zip((*self.buckets, math.inf), series[:-1], strict=True):
-                cumulative += count
-                le = 'le="' + _number(bound) + '"'
-                yield f"{self.name}_bucket{_labels(self.labelnames, labels, le)} " \
-                      f"{_number(cumulative)}"
-            yield f"{self.name}_sum{_labels(self.labelnames, labels)} {series[-1]!r}"
-            yield f"{self.name}_count{_labels(self.labelnames, labels)} {_number(cumulative)}"
-
-
 class Metrics:
-    """The service's metrics; thread-safe; `render` gives the exposition text."""
+    """The service's metrics over ``registry`` (a new one by default); thread-safe."""
 
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.requests = _Counter("retarget_http_requests_total",
-                                 "HTTP requests by route, method and status.",
-                                 ("route", "method", "status"))
-        self.request_duration = _Histogram("retarget_http_request_duration_seconds",
-                                           "HTTP request duration by route.", ("route",))
-        self.stage_duration = _Histogram("retarget_stage_duration_seconds",
-                                         "Duration of the stages of a job, and its wait for "
-                                         "a worker (stage=queue).", ("stage",))
-        self.rejections = _Counter("retarget_rejections_total",
-                                   "Requests answered with a problem, by reason.", ("reason",))
-        self._gauges: list[tuple[str, str, Callable[[], float]]] = []
+    def __init__(self, registry: CollectorRegistry | None = None) -> None:
+        self.registry = registry if registry is not None else CollectorRegistry()
+        self.requests = Counter("retarget_http_requests_total",
+                                "HTTP requests by route, method and status.",
+                                ("route", "method", "status"), registry=self.registry)
+        self.request_duration = Histogram("retarget_http_request_duration_seconds",
+                                          "HTTP request duration by route.", ("route",),
+                                          buckets=BUCKETS, registry=self.registry)
+        self.stage_duration = Histogram("retarget_stage_duration_seconds",
+                                        "Duration of the stages of a job, and its wait for "
+                                        "a worker (stage=queue).", ("stage",),
+                                        buckets=BUCKETS, registry=self.registry)
+        self.rejections = Counter("retarget_rejections_total",
+                                  "Requests answered with a problem, by reason.", ("reason",),
+                                  registry=self.registry)
 
-    def gauge(self, name: str, doc: str, read: Callable[[], float]) -> None:
-        """Register a gauge read at each scrape."""
-        with self._lock:
-            self._gauges = [g for g in self._gauges if g[0] != name]
-            self._gauges.append((name, doc, read))
+    def gauge(self, name: str, doc: str, read: Callable[[], float]) -> Gauge:
+        """Register a gauge whose value is ``read()`` at each scrape."""
+        gauge = Gauge(name, doc, registry=self.registry)
+        gauge.set_function(read)
+        return gauge
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
         """Count one HTTP request and its duration."""
-        with self._lock:
-            self.requests.inc(route, method, str(status))
-            self.request_duration.observe(seconds, route)
+        self.requests.labels(route, method, str(status)).inc()
+        self.request_duration.labels(route).observe(seconds)
 
     def observe_stages(self, timings: dict[str, float]) -> None:
         """Record the stage durations (seconds) of one job."""
-        with self._lock:
-            for stage, seconds in timings.items():
-                self.stage_duration.observe(seconds, stage)
+        for stage, seconds in timings.items():
+            self.stage_duration.labels(stage).observe(seconds)
 
     def reject(self, reason: str) -> None:
         """Count one request answered with the problem ``reason``."""
-        with self._lock:
-            self.rejections.inc(reason)
-
-    def render(self) -> str:
-        """The Prometheus text exposition (version 0.0.4)."""
-        with self._lock:
-            lines: list[str] = []
-            for metric in (self.requests, self.request_duration, self.stage_duration,
-                           self.rejections):
-                lines.extend(metric.lines())
-            for name, doc, read in self._gauges:
-                lines.append(f"# HELP {name} {doc}")
-                lines.append(f"# TYPE {name} gauge")
-                lines.append(f"{name} {_number(float(read()))}")
-        return "\n".join(lines) + "\n"
+        self.rejections.labels(reason).inc()

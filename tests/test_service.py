@@ -78,6 +78,12 @@ def post(client: TestClient, data: bytes, fields: dict[str, str] | None = None,
                        {"aspect": "16:9"})
 
 
+def sample(client: TestClient, name: str, **labels: str) -> float | None:
+    """The value of one metric sample in the app's registry (None when absent)."""
+    registry = client.app.state.service.metrics.registry  # type: ignore[attr-defined]
+    return registry.get_sample_value(name, labels)
+
+
 def assert_problem(response: Any, status: int, slug: str) -> dict[str, Any]:
     assert response.status_code == status, response.text
     assert response.headers["content-type"].startswith(PROBLEM_JSON)
@@ -290,9 +296,9 @@ def test_body_limit_413_without_content_length() -> None:
         response = small.post("/retarget", content=b"x" * (65 * 1024),
                               headers={"Content-Type": "multipart/form-data; boundary=b"})
         assert_problem(response, 413, "payload-too-large")
-        metrics = small.get("/metrics").text
-        assert 'retarget_rejections_total{reason="payload-too-large"} 2' in metrics
-        assert 'route="/retarget",method="POST",status="413"' in metrics
+        assert sample(small, "retarget_rejections_total", reason="payload-too-large") == 2
+        assert sample(small, "retarget_http_requests_total", route="/retarget", method="POST",
+                      status="413") == 2
 
 
 def _run_asgi(app: Any, headers: list[tuple[bytes, bytes]], chunks: list[bytes]
@@ -383,9 +389,8 @@ def test_overload_503_with_retry_after(monkeypatch: pytest.MonkeyPatch,
         for answer in refused:
             assert_problem(answer, 503, "overloaded")
             assert answer.headers["retry-after"] == "3"
-        metrics = busy.get("/metrics").text
-        assert f'retarget_rejections_total{{reason="overloaded"}} {len(refused)}' in metrics
-        assert "retarget_queue_depth 0" in metrics
+        assert sample(busy, "retarget_rejections_total", reason="overloaded") == len(refused)
+        assert sample(busy, "retarget_queue_depth") == 0
 
 
 def test_timeout_504_and_the_slot_is_held_until_the_work_ends(
@@ -401,7 +406,7 @@ def test_timeout_504_and_the_slot_is_held_until_the_work_ends(
         assert_problem(post(slow, small_png), 503, "overloaded")
         time.sleep(0.6)
         assert pool.in_flight == 0
-        assert 'retarget_rejections_total{reason="timeout"} 1' in slow.get("/metrics").text
+        assert sample(slow, "retarget_rejections_total", reason="timeout") == 1
 
 
 def test_pool_cancels_queued_jobs_on_timeout() -> None:
@@ -449,22 +454,26 @@ def test_metrics_exposition(client: TestClient, photo_png: bytes) -> None:
     assert response.status_code == 200
     assert response.headers["content-type"].startswith("text/plain; version=0.0.4")
     text = response.text
-    assert re.search(r'retarget_http_requests_total\{route="/retarget",method="POST",'
-                     r'status="200"\} [1-9]', text)
-    assert 'retarget_rejections_total{reason="unsupported-media-type"}' in text
+    assert sample(client, "retarget_http_requests_total", route="/retarget", method="POST",
+                  status="200") >= 1
+    assert sample(client, "retarget_rejections_total", reason="unsupported-media-type") >= 1
     for stage in ("queue", "decode", "importance", "mesh", "solve", "render", "encode"):
-        assert f'retarget_stage_duration_seconds_count{{stage="{stage}"}}' in text
-    assert re.search(r'retarget_stage_duration_seconds_bucket\{stage="render",le="\+Inf"\} '
-                     r'[1-9]', text)
+        assert sample(client, "retarget_stage_duration_seconds_count", stage=stage) >= 1
+    assert sample(client, "retarget_stage_duration_seconds_bucket", stage="render",
+                  le="+Inf") >= 1
+    assert "retarget_http_requests_created" not in text  # no _created series (see metrics)
     for gauge in ("retarget_queue_depth", "retarget_jobs_in_flight", "retarget_pool_workers",
                   "retarget_ready"):
         assert re.search(rf"^# TYPE {gauge} gauge$", text, re.M)
+    assert sample(client, "retarget_pool_workers") == 1  # read from the pool at the scrape
+    assert sample(client, "retarget_ready") == 1
     # every sample line is "name{labels} number"
     for line in text.splitlines():
         if line and not line.startswith("#"):
             assert re.fullmatch(r'[a-z_]+(\{[^}]*\})? (\+Inf|-?[0-9.e+-]+)', line), line
     client.get("/no/such/path")
-    assert 'route="unmatched"' in client.get("/metrics").text
+    assert sample(client, "retarget_http_requests_total", route="unmatched", method="GET",
+                  status="404") >= 1
 
 
 def test_openapi_documents_every_response(client: TestClient) -> None:

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
-from fastapi import Request, UploadFile
+from fastapi import Depends, Request, UploadFile
 
 from ..jobs import JobResult
 from ..metrics import Metrics
 from ..settings import Settings
 from ..workers import WorkerPool
 
-__all__ = ["ServiceState", "importance_option", "read_upload", "record", "result_headers",
-           "service_state", "wants_json"]
+__all__ = ["ServiceState", "StateDep", "importance_option", "read_upload", "record",
+           "result_headers", "service_state", "wants_json"]
 
 #: Order of the stages in the timing headers.
 STAGE_ORDER = ("queue", "decode", "importance", "mesh", "solve", "render", "pipeline",
@@ -31,6 +32,10 @@ class ServiceState:
 def service_state(request: Request) -> ServiceState:
     """The `ServiceState` of the application serving ``request``."""
     return request.app.state.service
+
+
+#: A route parameter ``state: StateDep`` receives the app's `ServiceState`.
+StateDep = Annotated[ServiceState, Depends(service_state)]
 
 
 async def read_upload(upload: UploadFile | None) -> bytes | None:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 
 from ..errors import NotReady
 from ..schemas import Health, problem_responses
-from .common import service_state
+from .common import StateDep
 
 __all__ = ["router"]
 
@@ -14,7 +14,7 @@ router = APIRouter(tags=["operations"])
 
 
 @router.get("/healthz", response_model=Health, summary="Liveness")
-async def healthz(request: Request) -> Health:
+async def healthz() -> Health:
     """Always ``{"status": "ok"}`` while the event loop runs (no work is queued for it)."""
     return Health(status="ok")
 
@@ -26,9 +26,9 @@ async def healthz(request: Request) -> Health:
     responses=problem_responses(503, descriptions={503: "Not started or warming up "
                                                    "(not-ready)."}),
 )
-async def readyz(request: Request) -> Health:
+async def readyz(state: StateDep) -> Health:
     """200 once the worker pool is started and every worker has warmed up, else 503."""
-    pool = service_state(request).pool
+    pool = state.pool
     if not pool.ready:
         raise NotReady("the worker pool is starting or warming up")
     return Health(status="ready", workers=pool.size, pool=pool.kind)

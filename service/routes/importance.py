@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Request, UploadFile
+from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.responses import Response
 
 from ..jobs import ImportanceJob, run_importance
@@ -15,7 +15,7 @@ from ..schemas import (
     image_responses,
     problem_responses,
 )
-from .common import importance_option, read_upload, record, result_headers, service_state
+from .common import StateDep, importance_option, read_upload, record, result_headers
 
 __all__ = ["router"]
 
@@ -37,7 +37,7 @@ router = APIRouter(tags=["retarget"])
     },
 )
 async def importance_image(
-    request: Request,
+    state: StateDep,
     image: Annotated[UploadFile, File(description="The image to analyse.")],
     importance: Annotated[str, Form(pattern=IMPORTANCE_PATTERN, max_length=200,
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
@@ -50,7 +50,6 @@ async def importance_image(
         description="Mask image; non-zero pixels are protected.")] = None,
 ) -> Response:
     """Compute one importance map in a worker."""
-    state = service_state(request)
     settings = state.settings
     job = ImportanceJob(
         image=await image.read(),

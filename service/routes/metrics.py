@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from fastapi.responses import Response
+from prometheus_client import generate_latest
 
 from ..metrics import CONTENT_TYPE
-from .common import service_state
+from .common import StateDep
 
 __all__ = ["router"]
 
@@ -20,6 +21,6 @@ router = APIRouter(tags=["operations"])
     responses={200: {"description": "Prometheus text format 0.0.4.",
                      "content": {"text/plain": {"schema": {"type": "string"}}}}},
 )
-async def metrics(request: Request) -> Response:
+async def metrics(state: StateDep) -> Response:
     """Requests, durations by stage, queue depth and rejections (see `service.metrics`)."""
-    return Response(service_state(request).metrics.render(), media_type=CONTENT_TYPE)
+    return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE)

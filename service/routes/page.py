@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
-from .common import service_state
+from .common import StateDep
 
 __all__ = ["STATIC_DIR", "router", "static_dir"]
 
@@ -23,9 +23,9 @@ def static_dir(configured: Path | None) -> Path:
 
 
 @router.get("/", include_in_schema=False)
-async def index(request: Request) -> FileResponse:
+async def index(state: StateDep) -> FileResponse:
     """The page: upload, pick an aspect, see input, importance and output side by side."""
-    page = static_dir(service_state(request).settings.static_dir) / "index.html"
+    page = static_dir(state.settings.static_dir) / "index.html"
     if not page.is_file():
         raise HTTPException(404, "the page's files are not installed (RETARGET_STATIC_DIR)")
     return FileResponse(page, media_type="text/html")

@@ -26,11 +26,11 @@ from ..schemas import (
     problem_responses,
 )
 from .common import (
+    StateDep,
     importance_option,
     read_upload,
     record,
     result_headers,
-    service_state,
     wants_json,
 )
 
@@ -76,6 +76,7 @@ ignored).
 )
 async def retarget_image(
     request: Request,
+    state: StateDep,
     image: Annotated[UploadFile, File(description="The image to retarget.")],
     aspect: Annotated[str | None, Form(
         description="Target width:height, e.g. 16:9, 4/3 or 1.5 (or give width and height).",
@@ -105,7 +106,6 @@ async def retarget_image(
                                         description="JPEG / WebP quality.")] = None,
 ) -> Response:
     """Retarget one image in a worker and answer with the encoded result."""
-    state = service_state(request)
     settings = state.settings
     options: dict[str, object] = {
         "mesh": mesh.value, "coordinates": coordinates.value, "boundary": boundary.value,
