@@ -51,10 +51,11 @@ URI `https://retarget.dev/problems/<slug>`: malformed-request (400), payload-too
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the application for ``settings`` (default: from the environment)."""
     settings = settings or get_settings()
-    pool = WorkerPool(settings.workers, settings.queue_size, kind=settings.pool,
-                      retry_after=settings.retry_after)
     registry = CollectorRegistry()  # this app's metrics only, not the process-global one
     service_metrics = Metrics(registry)
+    pool = WorkerPool(settings.workers, settings.queue_size, kind=settings.pool,
+                      retry_after=settings.retry_after,
+                      on_worker_lost=service_metrics.workers_lost.inc)
     state = ServiceState(settings=settings, pool=pool, metrics=service_metrics)
 
     @contextlib.asynccontextmanager

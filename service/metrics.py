@@ -9,6 +9,7 @@ Metric                                         Type        Labels
                                                            solve, render, encode, pipeline,
                                                            work, queue)
 ``retarget_rejections_total``                  counter     reason (the problem slug)
+``retarget_workers_lost_total``                counter     (worker processes that died)
 ``retarget_queue_depth``                       gauge       (jobs waiting for a worker)
 ``retarget_jobs_in_flight``                    gauge       (running + queued + timed out
                                                            but still running)
@@ -68,6 +69,9 @@ class Metrics:
         self.rejections = Counter("retarget_rejections_total",
                                   "Requests answered with a problem, by reason.", ("reason",),
                                   registry=self.registry)
+        self.workers_lost = Counter("retarget_workers_lost_total",
+                                    "Worker processes that died (each replaced at once).",
+                                    registry=self.registry)
 
     def gauge(self, name: str, doc: str, read: Callable[[], float]) -> Gauge:
         """Register a gauge whose value is ``read()`` at each scrape."""

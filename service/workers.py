@@ -12,19 +12,29 @@ middle of a C call), so it runs to the end in the background and its result is d
 Its slot stays taken until it really finishes, so timed-out work still counts against
 the capacity and a burst of slow requests cannot pile up unbounded background work.
 
-Kinds. ``"process"`` (the default) runs each job in a ``ProcessPoolExecutor`` of
-``size`` spawned processes: the current renderer holds the GIL for much of its work
-(measured: two threads on two cores run four 1 MP jobs *slower* than one thread does),
-so threads do not scale, processes do; a job crosses the process boundary as bytes in,
-bytes out (a few ms for a 1 MP image), and a crashed worker (e.g. killed for memory)
-is replaced. ``"thread"`` runs jobs in a ``ThreadPoolExecutor`` in the server process:
-no start-up cost and no copies, which pays off once the renderer releases the GIL.
+Kinds. ``"process"`` (the default) runs each job in a spawned worker process: the
+current renderer holds the GIL for much of its work (measured: two threads on two cores
+run four 1 MP jobs *slower* than one thread does), so threads do not scale, processes do;
+a job crosses the process boundary as bytes in, bytes out (a few ms for a 1 MP image).
+``"thread"`` runs jobs in threads of the server process: no start-up cost and no copies,
+which pays off once the renderer releases the GIL.
+
+A lost worker loses only its own job. Each worker is an executor of its own (a
+``ProcessPoolExecutor`` or ``ThreadPoolExecutor`` of one), and the pool hands a job to an
+idle worker only, keeping the queue itself. A worker process that dies (killed for memory,
+say) breaks its executor alone: that executor is replaced by a fresh one, which starts and
+warms up at once, and the job that was on it is run again, ``retries`` times at most (jobs
+are pure functions of their bytes), on whichever worker is idle first; then it fails with
+`WorkerLost` (503). Jobs running on the other workers, and those queued, are untouched.
+(One ``ProcessPoolExecutor`` of ``size`` would fail every pending job when one of its
+processes dies.)
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -32,6 +42,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import BrokenExecutor, Executor, Future
+from dataclasses import dataclass
 from functools import partial
 from typing import Any, Literal, TypeVar
 
@@ -43,6 +54,13 @@ __all__ = ["WorkerPool"]
 logger = logging.getLogger("service.workers")
 
 T = TypeVar("T")
+
+
+@dataclass
+class _Attempt:
+    """The future of a job's latest run in a worker (None before its first)."""
+
+    future: Future[Any] | None = None
 
 
 class WorkerPool:
@@ -60,20 +78,37 @@ class WorkerPool:
         Seconds suggested to refused clients.
     warm : bool
         Run the warm-up job in every worker as it starts.
+    retries : int
+        Runs again of a job whose worker died under it, before `WorkerLost`.
+    on_worker_lost : callable, optional
+        Called (without arguments, from any thread) each time a worker dies.
+
+    Notes
+    -----
+    A pool serves the event loop that calls `run` (the application's).
     """
 
     def __init__(self, size: int, queue_size: int, *, kind: Literal["process", "thread"],
-                 retry_after: int = 1, warm: bool = True) -> None:
+                 retry_after: int = 1, warm: bool = True, retries: int = 1,
+                 on_worker_lost: Callable[[], None] | None = None) -> None:
         if size < 1:
             raise ValueError(f"size must be at least 1, got {size}")
         if queue_size < 0:
             raise ValueError(f"queue_size must be non-negative, got {queue_size}")
+        if retries < 0:
+            raise ValueError(f"retries must be non-negative, got {retries}")
+        if kind not in ("process", "thread"):
+            raise ValueError(f"kind must be 'process' or 'thread', got {kind!r}")
         self.size = size
         self.queue_size = queue_size
         self.kind = kind
         self.retry_after = retry_after
         self.warm = warm
-        self._executor: Executor | None = None
+        self.retries = retries
+        self.on_worker_lost = on_worker_lost
+        self._workers: list[Executor] = []  # one executor of one worker each
+        self._idle: asyncio.Queue[int] | None = None  # indices of idle workers
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._lock = threading.Lock()
         self._in_flight = 0
         self._ready = False
@@ -98,28 +133,33 @@ class WorkerPool:
 
     @property
     def started(self) -> bool:
-        """Whether the executor exists."""
-        return self._executor is not None
+        """Whether the workers' executors exist."""
+        return bool(self._workers)
 
     @property
     def ready(self) -> bool:
         """Whether the pool is started and every worker has warmed up."""
-        return self._ready and self._executor is not None
+        return self._ready and self.started
 
     # ----------------------------------------------------------------------------------
     # life cycle
 
     def start(self) -> None:
-        """Create the executor (workers start on first use or in `warm_up`)."""
-        if self._executor is None:
-            self._executor = self._new_executor()
+        """Create the executors (worker processes start on first use or in `warm_up`)."""
+        with contextlib.suppress(RuntimeError):  # called outside a loop: bound in `run`
+            self._loop = asyncio.get_running_loop()
+        if self._workers:
+            return
+        self._workers = [self._new_executor(index) for index in range(self.size)]
+        self._idle = asyncio.Queue()
+        for index in range(self.size):
+            self._idle.put_nowait(index)
 
     async def warm_up(self) -> None:
         """Start every worker, let it run its initializer (the warm-up), then be ready."""
         self.start()
-        assert self._executor is not None
         tic = time.perf_counter()
-        futures = [self._executor.submit(jobs.worker_info) for _ in range(self.size)]
+        futures = [worker.submit(jobs.worker_info) for worker in self._workers]
         infos = await asyncio.gather(*(asyncio.wrap_future(f) for f in futures))
         self._ready = True
         logger.info("%d %s workers ready in %.2f s: %s", self.size, self.kind,
@@ -134,11 +174,12 @@ class WorkerPool:
         (it holds both ends of its task queue, so it never sees its parent go).
         """
         self._ready = False
-        executor, self._executor = self._executor, None
-        if executor is None:
-            return
-        processes = list((getattr(executor, "_processes", None) or {}).values())
-        executor.shutdown(wait=False, cancel_futures=True)
+        with self._lock:
+            workers, self._workers = self._workers, []
+        processes = []
+        for worker in workers:
+            processes += list((getattr(worker, "_processes", None) or {}).values())
+            worker.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             if process.is_alive():
                 process.terminate()
@@ -148,29 +189,48 @@ class WorkerPool:
                 process.kill()
                 process.join(timeout=1)
 
-    def _new_executor(self) -> Executor:
+    def _new_executor(self, index: int) -> Executor:
         if self.kind == "process":
             return concurrent.futures.ProcessPoolExecutor(
-                max_workers=self.size,
+                max_workers=1,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=jobs.init_worker,
                 initargs=(self.warm, True, os.getpid()),  # (warm, process, parent)
             )
-        if self.kind == "thread":
-            return concurrent.futures.ThreadPoolExecutor(
-                max_workers=self.size,
-                thread_name_prefix="retarget-worker",
-                initializer=partial(jobs.init_worker, self.warm),
-            )
-        raise ValueError(f"kind must be 'process' or 'thread', got {self.kind!r}")
+        return concurrent.futures.ThreadPoolExecutor(
+            max_workers=1,
+            thread_name_prefix=f"retarget-worker-{index}",
+            initializer=partial(jobs.init_worker, self.warm),
+        )
 
-    def _replace_broken(self, broken: Executor) -> None:
-        """Swap a broken executor (a worker process died) for a fresh one."""
+    def _replace_broken(self, index: int, broken: Executor) -> None:
+        """Swap worker ``index``'s broken executor (its process died) for a fresh one."""
         with self._lock:
-            if self._executor is broken:
-                logger.error("a worker died; starting a new pool")
-                self._executor = self._new_executor()
+            if index >= len(self._workers) or self._workers[index] is not broken:
+                return  # already replaced, or shut down
+            fresh = self._new_executor(index)
+            self._workers[index] = fresh
+        logger.error("worker %d died; starting a new one", index)
         broken.shutdown(wait=False, cancel_futures=True)
+        if self.on_worker_lost is not None:
+            self.on_worker_lost()
+        # spawn and warm up now, not at the next job
+        fresh.submit(jobs.worker_info).add_done_callback(
+            partial(_log_replaced, index, time.perf_counter()))
+
+    def _worker_done(self, index: int, worker: Executor, future: Future[Any]) -> None:
+        """A job left worker ``index`` (called in any thread): back on the loop's side."""
+        loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop is closed: the pool is gone
+                loop.call_soon_threadsafe(self._worker_idle, index, worker, future)
+
+    def _worker_idle(self, index: int, worker: Executor, future: Future[Any]) -> None:
+        """Replace worker ``index`` if it broke under ``future``; then it is idle."""
+        if not future.cancelled() and isinstance(future.exception(), BrokenExecutor):
+            self._replace_broken(index, worker)
+        if self._idle is not None:
+            self._idle.put_nowait(index)
 
     # ----------------------------------------------------------------------------------
     # work
@@ -199,31 +259,59 @@ class WorkerPool:
         WorkTimeout
             After ``timeout`` seconds (the job is cancelled if it has not started).
         WorkerLost
-            The worker process died during the job.
+            The worker process died during the job, and during its retries.
         Exception
             Whatever ``fn`` raised (e.g. the library's ValueError).
         """
         self.start()
+        self._loop = asyncio.get_running_loop()
         self._admit()
-        executor = self._executor
-        assert executor is not None
         submitted = time.monotonic()
+        attempt = _Attempt()
         try:
-            future = executor.submit(fn, job)
-        except (BrokenExecutor, RuntimeError) as exc:
-            self._release()
-            self._replace_broken(executor)
-            raise WorkerLost(f"the worker pool was not available: {exc}") from exc
-        future.add_done_callback(self._release)
-        try:
-            result = await asyncio.wait_for(asyncio.wrap_future(future), timeout)
+            result = await asyncio.wait_for(self._execute(fn, job, attempt), timeout)
         except TimeoutError:
-            future.cancel()  # only effective while queued; a running job finishes, dropped
             raise WorkTimeout(
                 f"processing took longer than the limit of {timeout:g} s"
             ) from None
-        except BrokenExecutor as exc:
-            self._replace_broken(executor)
-            raise WorkerLost(f"a worker stopped during the job: {exc}") from exc
+        finally:
+            # the slot is held until the work really ends (a timed-out job runs on)
+            latest = attempt.future
+            if latest is None or latest.done():
+                self._release()
+            else:
+                latest.add_done_callback(self._release)
         started = getattr(result, "started", submitted)
         return result, max(0.0, started - submitted)
+
+    async def _execute(self, fn: Callable[[Any], T], job: Any, attempt: _Attempt) -> T:
+        """Wait for an idle worker, run the job there; again if the worker dies."""
+        assert self._idle is not None
+        for runs_left in range(self.retries, -1, -1):
+            index = await self._idle.get()  # cancelled here, the job never starts
+            worker = self._workers[index] if index < len(self._workers) else None
+            if worker is None:
+                raise WorkerLost("the worker pool is shut down")
+            try:
+                future = worker.submit(fn, job)
+            except (BrokenExecutor, RuntimeError) as exc:  # it died idle, or shut down
+                self._replace_broken(index, worker)
+                self._idle.put_nowait(index)
+                if runs_left == 0:
+                    raise WorkerLost(f"the worker pool was not available: {exc}") from exc
+                continue
+            attempt.future = future
+            future.add_done_callback(partial(self._worker_done, index, worker))
+            try:
+                # a cancel (the time limit) only stops a job that has not started
+                return await asyncio.wrap_future(future)
+            except BrokenExecutor as exc:
+                if runs_left == 0:
+                    raise WorkerLost(f"a worker stopped during the job: {exc}") from exc
+                logger.warning("worker %d died during a job; running it again", index)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _log_replaced(index: int, tic: float, started: Future[Any]) -> None:
+    if not started.cancelled() and started.exception() is None:
+        logger.warning("worker %d replaced, warm in %.2f s", index, time.perf_counter() - tic)
