@@ -146,16 +146,28 @@ def limit_native_threads() -> Any:
 
 
 def warm_up() -> None:
-    """Compile the renderer (when it has a ``warm_up``) and run a tiny job end to end."""
+    """Compile the renderer, then run the jobs of requests once, so the first is not slower.
+
+    The render kernels are compiled (or loaded from numba's cache) by ``render.warm_up``.
+    Then a real photo, scikit-image's astronaut (512 x 512, with a face for the importance
+    cues), goes through the very functions requests run: `run_retarget` from JPEG to 16:9
+    as an image, from PNG to 3:4 as JSON with WebP output, and `run_importance`; so the
+    decoders, every importance cue, the mesh, the solve with its fold-over rounds, the
+    render and the encoders have all run once at a typical size.
+    """
+    from skimage import data
+
     from retarget import render
 
     hook = getattr(render, "warm_up", None)
     if callable(hook):
         hook()
-    rows, cols = np.mgrid[0:48, 0:64]
-    tiny = np.dstack([rows * 5, cols * 4, (rows + cols) * 2]).astype(np.uint8)
-    retarget(tiny, aspect=1.0, threads=1)
-    encode_image(tiny, "png")
+    photo = np.ascontiguousarray(data.astronaut())
+    jpeg = encode_image(photo, "jpeg", quality=90)
+    run_retarget(RetargetJob(image=jpeg, options={"aspect": "16:9"}))
+    run_retarget(RetargetJob(image=encode_image(photo, "png"), options={"aspect": "3:4"},
+                             format="webp", as_json=True))
+    run_importance(ImportanceJob(image=jpeg))
 
 
 def worker_info() -> dict[str, Any]:

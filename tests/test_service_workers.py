@@ -1,4 +1,4 @@
-"""A worker process killed (SIGKILL) mid-job loses only its own job.
+"""A worker process killed (SIGKILL) mid-job loses only its own job; the warm-up.
 
 In process: a `WorkerPool` of two real worker processes runs three jobs, one worker is
 killed while it runs one; without retries exactly that job fails with `WorkerLost`, with
@@ -22,14 +22,32 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from retarget.imageio import encode_image
+from service import jobs
 from service.errors import WorkerLost
 from service.workers import WorkerPool
 
 if TYPE_CHECKING:
     from conftest import LiveServer
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")]
+needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+
+
+def test_warm_up_runs_the_jobs_of_requests(monkeypatch: pytest.MonkeyPatch) -> None:
+    results: list[jobs.JobResult] = []
+
+    def spy(run: Any) -> Any:
+        def wrapped(job: Any) -> jobs.JobResult:
+            results.append(run(job))
+            return results[-1]
+        return wrapped
+
+    monkeypatch.setattr(jobs, "run_retarget", spy(jobs.run_retarget))
+    monkeypatch.setattr(jobs, "run_importance", spy(jobs.run_importance))
+    jobs.warm_up()  # raises if a stage fails (a worker only logs it)
+    assert [(r.format, r.media_type, r.width, r.height) for r in results] == [
+        ("jpeg", "image/jpeg", 512, 288), ("webp", "application/json", 384, 512),
+        ("png", "image/png", 512, 512)]
+    assert all(results[0].timings[stage] > 0 for stage in jobs.PIPELINE_STAGES)
 
 
 def pid_then_sleep(args: tuple[str, str, float]) -> int:
@@ -47,6 +65,8 @@ async def _wait_for(predicate: Any, timeout: float = 30.0) -> None:
         await asyncio.sleep(0.02)
 
 
+@pytest.mark.slow
+@needs_proc
 def test_pool_a_killed_worker_fails_or_retries_only_its_job(tmp_path: Path) -> None:
     lost: list[int] = []
 
@@ -130,6 +150,8 @@ def two_worker_server(server_logs: Path) -> Any:
     stop_server(server)
 
 
+@pytest.mark.slow
+@needs_proc
 def test_live_sigkill_during_a_burst_loses_no_request(two_worker_server: LiveServer,
                                                       astronaut: np.ndarray) -> None:
     from conftest import small
