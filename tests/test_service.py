@@ -538,3 +538,11 @@ def test_serve_command_is_registered() -> None:
     with pytest.raises(SystemExit) as exit_info:
         main(["serve", "--help"])
     assert exit_info.value.code == 0
+
+
+def test_favicon_is_an_svg(client: TestClient) -> None:
+    response = client.get("/favicon.ico")
+    assert response.status_code == 200
+    assert response.headers["content-type"].startswith("image/svg+xml")
+    assert response.content.startswith(b"<svg") and len(response.content) < 2048
+    assert "/favicon.ico" not in client.get("/openapi.json").json()["paths"]

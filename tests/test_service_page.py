@@ -1,16 +1,14 @@
 """The page at ``/`` in headless Chromium (Playwright), against the live server.
 
 Needs Playwright for Python (``pip install playwright``; its own browser download is
-not used) and Debian's ``chromium`` package. When Chromium is missing and this runs as
-root with apt-get, the fixture installs it (``apt-get install -y --no-install-recommends
-chromium``); otherwise the test is skipped, saying why.
+not used) and Debian's ``chromium`` package, which ``make browser`` installs (a test does
+not change the machine): without it the tests are skipped, saying so.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -40,27 +38,11 @@ def _find_chromium() -> str | None:
 
 @pytest.fixture(scope="session")
 def chromium_path() -> str:
-    """Debian's Chromium, installed with apt-get if missing and possible."""
+    """Debian's Chromium, or a skip saying how to install it."""
     found = _find_chromium()
-    if found:
-        return found
-    if shutil.which("apt-get") is None or not hasattr(os, "geteuid") or os.geteuid() != 0:
-        pytest.skip("chromium is not installed and cannot be installed here (needs root and "
-                    "apt-get: apt-get install -y --no-install-recommends chromium)")
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    for command in (["apt-get", "update", "-qq"],
-                    ["apt-get", "install", "-y", "-qq", "--no-install-recommends", "chromium"]):
-        try:
-            done = subprocess.run(command, env=env, capture_output=True, text=True,
-                                  timeout=900)
-        except (OSError, subprocess.TimeoutExpired) as error:
-            pytest.skip(f"installing chromium failed: {error}")
-        if done.returncode != 0:
-            pytest.skip(f"installing chromium failed: {' '.join(command)}: "
-                        f"{done.stderr.strip()[-500:]}")
-    found = _find_chromium()
-    if not found:
-        pytest.skip("chromium is still missing after apt-get install")
+    if found is None:
+        pytest.skip("chromium is not installed: run `make browser` (apt-get install "
+                    "chromium) to run the page tests")
     return found
 
 
@@ -117,3 +99,33 @@ def test_page_uploads_and_shows_the_result(browser: Any, live_server: LiveServer
     finally:
         page.close()
     assert not errors, errors
+
+
+def test_custom_aspect_field_shows_only_for_custom(browser: Any, live_server: LiveServer
+                                                  ) -> None:
+    page = browser.new_page()
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        assert page.get_attribute("#custom-label", "hidden") is not None
+        assert not page.is_visible("#custom-label")  # a preset is chosen: no W:H field
+        page.select_option("#aspect", "custom")
+        assert page.is_visible("#custom-label") and page.is_visible("#custom")
+        page.select_option("#aspect", "4:3")
+        assert not page.is_visible("#custom-label")
+        assert not page.is_visible("#download")  # nothing to download yet
+    finally:
+        page.close()
+
+
+def test_favicon_is_served(browser: Any, live_server: LiveServer) -> None:
+    page = browser.new_page()
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        href = page.evaluate("document.querySelector('link[rel=icon]').href")
+        assert href == live_server.url + "/favicon.ico"
+        # the browser renders the icon: an <img> of it gets a size
+        page.set_content(f'<img id="icon" src="{href}" width="32">')
+        page.wait_for_function("document.getElementById('icon').complete")
+        assert page.evaluate("document.getElementById('icon').naturalWidth") > 0
+    finally:
+        page.close()

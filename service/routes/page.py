@@ -1,4 +1,7 @@
-"""``GET /``: a small page to try the service (static HTML + JS in `service/static`)."""
+"""``GET /``: a small page to try the service (static HTML + JS in `service/static`).
+
+``GET /favicon.ico`` answers with the page's icon, an SVG (browsers and tools ask for it).
+"""
 
 from __future__ import annotations
 
@@ -29,3 +32,13 @@ async def index(state: StateDep) -> FileResponse:
     if not page.is_file():
         raise HTTPException(404, "the page's files are not installed (RETARGET_STATIC_DIR)")
     return FileResponse(page, media_type="text/html")
+
+
+@router.get("/favicon.ico", include_in_schema=False)
+async def favicon(state: StateDep) -> FileResponse:
+    """The icon of the page (SVG, whatever the path's suffix says)."""
+    icon = static_dir(state.settings.static_dir) / "favicon.svg"
+    if not icon.is_file():
+        raise HTTPException(404, "the page's files are not installed (RETARGET_STATIC_DIR)")
+    return FileResponse(icon, media_type="image/svg+xml",
+                        headers={"Cache-Control": "public, max-age=86400"})
