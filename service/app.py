@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
 from pydantic.json_schema import models_json_schema
@@ -83,6 +84,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         description=_DESCRIPTION,
         lifespan=lifespan,
+        generate_unique_id_function=_operation_id,
     )
     application.state.service = state
     install_error_handlers(application)
@@ -131,6 +133,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     application.openapi = openapi  # type: ignore[method-assign]
     return application
+
+
+def _operation_id(route: APIRoute) -> str:
+    """The operationId of a route: its function's name (``retarget_image``), unique here.
+
+    FastAPI's default appends the path and method (``retarget_image_retarget_post``), which
+    generated clients then carry in every function and form-model name.
+    """
+    return route.name
 
 
 def _form_fields_without_null(body: dict[str, Any]) -> None:

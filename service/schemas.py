@@ -179,8 +179,9 @@ def problem_responses(*statuses: int, descriptions: dict[int, str] | None = None
 def image_responses(*, media_types: tuple[str, ...], json_model: type[BaseModel] | None,
                     description: str) -> dict[int | str, dict[str, Any]]:
     """OpenAPI entry of a 200 answered with image bytes (and optionally JSON)."""
-    content: dict[str, Any] = {media: _BINARY for media in media_types}
-    if json_model is not None:
+    content: dict[str, Any] = {}
+    if json_model is not None:  # first: generated clients model the first media type
         content["application/json"] = {
             "schema": {"$ref": f"#/components/schemas/{json_model.__name__}"}}
+    content.update({media: _BINARY for media in media_types})
     return {200: {"description": description, "content": content, "headers": _HEADERS}}
