@@ -29,7 +29,7 @@ RUN python3 -m venv /opt/venv \
     && /opt/venv/bin/python -m pip install --quiet . \
     && mkdir -p /opt/retarget \
     && cp -r service/static /opt/retarget/static \
-    && cd / && rm -rf /src
+    && rm -rf /src
 WORKDIR /
 
 # Compile the renderer's kernels now (from /, so the installed package is imported, whose
@@ -40,7 +40,8 @@ RUN NUMBA_CACHE_DIR=$RETARGET_NUMBA_SEED python -c "__import__('retarget.render'
 COPY docker/entrypoint.sh /opt/retarget/entrypoint.sh
 
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin retarget
-USER retarget
+# numeric, so that Kubernetes' runAsNonRoot can check it (kubernetes.yaml: runAsUser)
+USER 10001
 WORKDIR /home/retarget
 
 EXPOSE 8000
