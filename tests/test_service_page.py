@@ -46,8 +46,11 @@ def chromium_path() -> str:
     return found
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser(chromium_path: str) -> Iterator[Any]:
+    """Chromium through Playwright's sync API, for this module only: that API keeps an
+    event loop running in the main thread, which would make later tests' asyncio.run fail.
+    """
     sync_api = pytest.importorskip("playwright.sync_api",
                                    reason="playwright is not installed (pip install playwright)")
     with sync_api.sync_playwright() as playwright:
