@@ -56,6 +56,10 @@ logger = logging.getLogger("service.workers")
 T = TypeVar("T")
 
 
+#: Put in the idle queue by `WorkerPool.shutdown` for the jobs still waiting.
+_SHUT_DOWN = -1
+
+
 @dataclass
 class _Attempt:
     """The future of a job's latest run in a worker (None before its first)."""
@@ -176,6 +180,10 @@ class WorkerPool:
         self._ready = False
         with self._lock:
             workers, self._workers = self._workers, []
+        idle, self._idle = self._idle, None
+        if idle is not None:  # wake the jobs waiting for a worker: they fail (WorkerLost)
+            self._call_in_loop(lambda: [idle.put_nowait(_SHUT_DOWN)
+                                        for _ in range(self.capacity)])
         processes = []
         for worker in workers:
             processes += list((getattr(worker, "_processes", None) or {}).values())
@@ -218,19 +226,36 @@ class WorkerPool:
         fresh.submit(jobs.worker_info).add_done_callback(
             partial(_log_replaced, index, time.perf_counter()))
 
-    def _worker_done(self, index: int, worker: Executor, future: Future[Any]) -> None:
+    def _call_in_loop(self, fn: Callable[[], Any]) -> None:
+        """``fn()`` in the pool's event loop thread (now, when that is this thread)."""
+        loop = self._loop
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if loop is None or loop is running or loop.is_closed():
+            fn()
+        else:
+            loop.call_soon_threadsafe(fn)
+
+    def _worker_done(self, index: int, worker: Executor, idle: asyncio.Queue[int],
+                     future: Future[Any]) -> None:
         """A job left worker ``index`` (called in any thread): back on the loop's side."""
         loop = self._loop
         if loop is not None:
             with contextlib.suppress(RuntimeError):  # the loop is closed: the pool is gone
-                loop.call_soon_threadsafe(self._worker_idle, index, worker, future)
+                loop.call_soon_threadsafe(self._worker_idle, index, worker, idle, future)
 
-    def _worker_idle(self, index: int, worker: Executor, future: Future[Any]) -> None:
-        """Replace worker ``index`` if it broke under ``future``; then it is idle."""
+    def _worker_idle(self, index: int, worker: Executor, idle: asyncio.Queue[int],
+                     future: Future[Any]) -> None:
+        """Replace worker ``index`` if it broke under ``future``; then it is idle.
+
+        ``idle`` is the queue of the pool's life the job ran in (after a shutdown and a new
+        start, an index of the old workers must not enter the new queue).
+        """
         if not future.cancelled() and isinstance(future.exception(), BrokenExecutor):
             self._replace_broken(index, worker)
-        if self._idle is not None:
-            self._idle.put_nowait(index)
+        idle.put_nowait(index)
 
     # ----------------------------------------------------------------------------------
     # work
@@ -286,22 +311,23 @@ class WorkerPool:
 
     async def _execute(self, fn: Callable[[Any], T], job: Any, attempt: _Attempt) -> T:
         """Wait for an idle worker, run the job there; again if the worker dies."""
-        assert self._idle is not None
+        idle = self._idle
+        assert idle is not None
         for runs_left in range(self.retries, -1, -1):
-            index = await self._idle.get()  # cancelled here, the job never starts
-            worker = self._workers[index] if index < len(self._workers) else None
-            if worker is None:
+            index = await idle.get()  # cancelled here, the job never starts
+            if index == _SHUT_DOWN or index >= len(self._workers):
                 raise WorkerLost("the worker pool is shut down")
+            worker = self._workers[index]
             try:
                 future = worker.submit(fn, job)
             except (BrokenExecutor, RuntimeError) as exc:  # it died idle, or shut down
                 self._replace_broken(index, worker)
-                self._idle.put_nowait(index)
+                idle.put_nowait(index)
                 if runs_left == 0:
                     raise WorkerLost(f"the worker pool was not available: {exc}") from exc
                 continue
             attempt.future = future
-            future.add_done_callback(partial(self._worker_done, index, worker))
+            future.add_done_callback(partial(self._worker_done, index, worker, idle))
             try:
                 # a cancel (the time limit) only stops a job that has not started
                 return await asyncio.wrap_future(future)

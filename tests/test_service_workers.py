@@ -65,6 +65,25 @@ async def _wait_for(predicate: Any, timeout: float = 30.0) -> None:
         await asyncio.sleep(0.02)
 
 
+def test_shutdown_fails_the_jobs_waiting_for_a_worker() -> None:
+    async def scenario() -> None:
+        pool = WorkerPool(1, 2, kind="thread", warm=False)
+        pool.start()
+        running = asyncio.create_task(pool.run(time.sleep, 0.3, timeout=10))
+        waiting = asyncio.create_task(pool.run(time.sleep, 0.3, timeout=10))
+        await _wait_for(lambda: pool.in_flight == 2)
+        await asyncio.sleep(0.05)
+        tic = time.monotonic()
+        pool.shutdown()
+        with pytest.raises(WorkerLost, match="shut down"):
+            await waiting
+        assert time.monotonic() - tic < 0.2  # at once, not at its time limit
+        await running  # a worker thread finishes its job
+        assert pool.in_flight == 0
+
+    asyncio.run(scenario())
+
+
 @pytest.mark.slow
 @needs_proc
 def test_pool_a_killed_worker_fails_or_retries_only_its_job(tmp_path: Path) -> None:
