@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import re
 import signal
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -176,8 +177,16 @@ def test_live_sigkill_during_a_burst_loses_no_request(two_worker_server: LiveSer
     from conftest import small
 
     server = two_worker_server
-    data = encode_image(small(astronaut, 256), "png")
-    fields = {"aspect": "16:9", "cell": "3"}  # ~6,000 vertices: a solve of about 1 s
+    fields = {"aspect": "16:9", "cell": "3"}  # a fine mesh: a long solve
+    for side in (256, 512, 1024):  # the smallest photo whose job lasts a second here
+        data = encode_image(small(astronaut, side), "png")
+        probe = httpx.post(server.url + "/retarget", files={"image": ("a.png", data)},
+                           data=fields, timeout=120)
+        assert probe.status_code == 200, probe.text
+        work = re.search(r"work=([0-9.]+)ms", probe.headers["x-retarget-timings"])
+        if work is not None and float(work.group(1)) > 1000:
+            break
+    width, height = probe.headers["x-retarget-width"], probe.headers["x-retarget-height"]
 
     def call(_: int) -> tuple[httpx.Response, float]:
         response = httpx.post(server.url + "/retarget", files={"image": ("a.png", data)},
@@ -202,10 +211,10 @@ def test_live_sigkill_during_a_burst_loses_no_request(two_worker_server: LiveSer
 
     for response, _ in results:
         assert response.status_code == 200, response.text
-        assert response.headers["x-retarget-width"] == "256"
-        assert response.headers["x-retarget-height"] == "144"
+        assert response.headers["x-retarget-width"] == width
+        assert response.headers["x-retarget-height"] == height
     # the job run again on another worker gives the same bytes as the others
-    assert len({response.content for response, _ in results}) == 1
+    assert {response.content for response, _ in results} == {probe.content}
     assert _sample(server, "retarget_workers_lost_total") == 1
     assert _sample(server, "retarget_jobs_in_flight") == 0
     log = server.log.read_text()
