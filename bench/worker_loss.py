@@ -1,11 +1,12 @@
 """Recovery from a worker process killed (SIGKILL) during a burst, on a live server.
 
 Starts ``uvicorn service.app:app`` with 2 worker processes on 127.0.0.1, then per run:
-a burst of 3 identical requests (long jobs: a 256 x 256 photo with a small cell) without
-a kill, as the baseline, and the same burst in which one busy worker is killed 0.3 s
-after all three are in flight. Prints every request's status and latency, the burst's
-wall time against the baseline's, and the time the replacement worker took to start and
-warm up (from the server's log).
+a burst of 3 identical requests without a kill, as the baseline, and the same burst in
+which one busy worker is killed 0.3 s after all three are in flight. The jobs are long:
+by default a 256 x 256 photo with a small cell; ``--side 3464 --cell 0`` is a 12 MP photo
+at the default cell. Prints every request's status and latency, the burst's wall time
+against the baseline's, and the time the replacement worker took to start and warm up
+(from the server's log).
 
     .venv/bin/python bench/worker_loss.py [--runs 3] [--side 256] [--cell 3]
 """
@@ -96,7 +97,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--side", type=int, default=256)
-    parser.add_argument("--cell", type=float, default=3)
+    parser.add_argument("--cell", type=float, default=3, help="0: the library's default")
     args = parser.parse_args()
 
     import cv2
@@ -105,7 +106,8 @@ def main() -> None:
     from retarget.imageio import encode_image
 
     photo = cv2.resize(data.astronaut(), (args.side, args.side), interpolation=cv2.INTER_AREA)
-    body = body_for(encode_image(photo, "png"), {"aspect": "16:9", "cell": f"{args.cell:g}"})
+    fields = {"aspect": "16:9", **({"cell": f"{args.cell:g}"} if args.cell > 0 else {})}
+    body = body_for(encode_image(photo, "jpeg", quality=90), fields)
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
@@ -127,7 +129,7 @@ def main() -> None:
             if time.monotonic() > deadline:
                 raise SystemExit("the service did not get ready")
             time.sleep(0.1)
-        print(f"{args.side} x {args.side} PNG to 16:9, cell {args.cell:g}, 2 workers, "
+        print(f"{args.side} x {args.side} JPEG to 16:9, cell {args.cell:g}, 2 workers, "
               "bursts of 3")
         ratios = []
         for run in range(args.runs):
