@@ -313,18 +313,17 @@ class WorkerPool:
         """Wait for an idle worker, run the job there; again if the worker dies."""
         idle = self._idle
         assert idle is not None
-        for runs_left in range(self.retries, -1, -1):
+        runs_left = self.retries
+        while True:
             index = await idle.get()  # cancelled here, the job never starts
             if index == _SHUT_DOWN or index >= len(self._workers):
                 raise WorkerLost("the worker pool is shut down")
             worker = self._workers[index]
             try:
                 future = worker.submit(fn, job)
-            except (BrokenExecutor, RuntimeError) as exc:  # it died idle, or shut down
+            except BrokenExecutor:  # it died while idle: a fresh one, the job not counted
                 self._replace_broken(index, worker)
                 idle.put_nowait(index)
-                if runs_left == 0:
-                    raise WorkerLost(f"the worker pool was not available: {exc}") from exc
                 continue
             attempt.future = future
             future.add_done_callback(partial(self._worker_done, index, worker, idle))
@@ -334,8 +333,8 @@ class WorkerPool:
             except BrokenExecutor as exc:
                 if runs_left == 0:
                     raise WorkerLost(f"a worker stopped during the job: {exc}") from exc
+                runs_left -= 1
                 logger.warning("worker %d died during a job; running it again", index)
-        raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _log_replaced(index: int, tic: float, started: Future[Any]) -> None:

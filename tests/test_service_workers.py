@@ -121,6 +121,16 @@ def test_pool_a_killed_worker_fails_or_retries_only_its_job(tmp_path: Path) -> N
             again, _ = await pool.run(pid_then_sleep, (str(tmp_path), "after", 0.0),
                                       timeout=60)
             assert again != victim
+
+            # a worker dying while idle costs no job, even without retries
+            os.kill(again, signal.SIGKILL)
+            await asyncio.sleep(0.5)  # its executor has seen it die
+            pool.retries = 0
+            results = await asyncio.gather(*(
+                pool.run(pid_then_sleep, (str(tmp_path), f"idle{n}", 0.0), timeout=60)
+                for n in range(2)))
+            assert again not in [pid for pid, _ in results]
+            assert lost == [1, 1, 1] and pool.in_flight == 0
         finally:
             pool.shutdown()
 
