@@ -96,11 +96,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     # outermost last: metrics see everything, including the body limit's 413
     application.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
-    # the routers' own routes: FastAPI (0.16x) wraps included routers in objects without
-    # a path, so a request refused before routing would be counted as "unmatched"
+    # the routers' own routes first: FastAPI (0.16x) wraps included routers in objects
+    # without a path, so a request refused before routing would count as "unmatched"
     application.add_middleware(RequestMetricsMiddleware, metrics=service_metrics,
-                               routes=lambda: [route for router in routers
-                                               for route in router.routes])
+                               routes=lambda: [*(route for router in routers
+                                                 for route in router.routes),
+                                               *application.router.routes])
 
     service_metrics.gauge("retarget_queue_depth", "Jobs waiting for a worker.",
                           lambda: pool.queued)

@@ -546,3 +546,21 @@ def test_favicon_is_an_svg(client: TestClient) -> None:
     assert response.headers["content-type"].startswith("image/svg+xml")
     assert response.content.startswith(b"<svg") and len(response.content) < 2048
     assert "/favicon.ico" not in client.get("/openapi.json").json()["paths"]
+
+
+def test_routes_take_the_state_as_a_dependency() -> None:
+    """`StateDep` is FastAPI's dependency: a test can swap the state the routes see."""
+    from dataclasses import replace
+
+    from service.routes.common import service_state
+
+    with running_client() as ready:
+        app = ready.app
+        real = app.state.service  # type: ignore[attr-defined]
+        idle = WorkerPool(1, 0, kind="thread", warm=False)  # never started: not ready
+        app.dependency_overrides[service_state] = lambda: replace(real, pool=idle)
+        try:
+            assert_problem(ready.get("/readyz"), 503, "not-ready")
+        finally:
+            app.dependency_overrides.clear()
+        assert ready.get("/readyz").json()["status"] == "ready"
