@@ -17,7 +17,9 @@ from typing import Any
 import cv2
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from prometheus_client import CollectorRegistry
 from pydantic.json_schema import models_json_schema
 
 from retarget import __version__
@@ -50,9 +52,11 @@ URI `https://retarget.dev/problems/<slug>`: malformed-request (400), payload-too
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the application for ``settings`` (default: from the environment)."""
     settings = settings or get_settings()
+    registry = CollectorRegistry()  # this app's metrics only, not the process-global one
+    service_metrics = Metrics(registry)
     pool = WorkerPool(settings.workers, settings.queue_size, kind=settings.pool,
-                      retry_after=settings.retry_after)
-    service_metrics = Metrics()
+                      retry_after=settings.retry_after,
+                      on_worker_lost=service_metrics.workers_lost.inc)
     state = ServiceState(settings=settings, pool=pool, metrics=service_metrics)
 
     @contextlib.asynccontextmanager
@@ -80,18 +84,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         description=_DESCRIPTION,
         lifespan=lifespan,
+        generate_unique_id_function=_operation_id,
     )
     application.state.service = state
     install_error_handlers(application)
-    for module in (retarget, importance, health, metrics, page):
-        application.include_router(module.router)
+    routers = [module.router for module in (retarget, importance, health, metrics, page)]
+    for router in routers:
+        application.include_router(router)
     application.mount("/static", StaticFiles(directory=page.static_dir(settings.static_dir),
                                               check_dir=False), name="static")
 
     # outermost last: metrics see everything, including the body limit's 413
     application.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    # the routers' own routes first: FastAPI (0.16x) wraps included routers in objects
+    # without a path, so a request refused before routing would count as "unmatched"
     application.add_middleware(RequestMetricsMiddleware, metrics=service_metrics,
-                               routes=lambda: application.router.routes)
+                               routes=lambda: [*(route for router in routers
+                                                 for route in router.routes),
+                                               *application.router.routes])
 
     service_metrics.gauge("retarget_queue_depth", "Jobs waiting for a worker.",
                           lambda: pool.queued)
@@ -124,6 +134,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     application.openapi = openapi  # type: ignore[method-assign]
     return application
+
+
+def _operation_id(route: APIRoute) -> str:
+    """The operationId of a route: its function's name (``retarget_image``), unique here.
+
+    FastAPI's default appends the path and method (``retarget_image_retarget_post``), which
+    generated clients then carry in every function and form-model name.
+    """
+    return route.name
 
 
 def _form_fields_without_null(body: dict[str, Any]) -> None:
