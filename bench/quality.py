@@ -17,10 +17,12 @@ import warnings
 
 import cv2
 import numpy as np
+from objects import proportion_change, warped_labels
 from skimage import data
 
 from retarget import draw_mesh, face_distortion, retarget
-from retarget.importance import mean_importance_per_face
+from retarget.cli.options import parse_importance
+from retarget.importance import importance_map, mean_importance_per_face
 from retarget.mesh import face_areas
 
 
@@ -37,6 +39,30 @@ def photos() -> dict[str, np.ndarray]:
              ("astronaut", "chelsea", "coffee", "rocket", "camera", "coins", "hubble_deep_field")}
     found["disk"] = disk_scene()
     return {k: (np.dstack([v] * 3) if v.ndim == 2 else v) for k, v in found.items()}
+
+
+#: Parts of the photos placed by hand (centre x, centre y, half width, half height, as
+#: fractions of the photo's width and height; ellipses): a judge that no importance map
+#: drew. Their proportion change is printed as for the scenes of ``bench/objects.py``.
+PARTS: dict[str, dict[str, tuple[float, float, float, float]]] = {
+    "chelsea": {"left eye": (0.38, 0.40, 0.07, 0.10), "right eye": (0.70, 0.45, 0.055, 0.09),
+                "nose": (0.57, 0.79, 0.07, 0.06)},
+    "coffee": {"cup": (0.49, 0.33, 0.19, 0.28), "saucer": (0.46, 0.55, 0.40, 0.45)},
+    "rocket": {"rocket": (0.50, 0.66, 0.022, 0.34)},
+    "disk": {"disk": (0.50, 0.50, 0.1125, 0.15)},
+}
+
+
+def part_labels(name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Label image of the hand-placed parts of photo ``name`` (0 elsewhere)."""
+    rows, cols = shape[:2]
+    labels = np.zeros((rows, cols), np.uint8)
+    y, x = np.mgrid[:rows, :cols]
+    for index, (cx, cy, ax, ay) in enumerate(PARTS.get(name, {}).values(), start=1):
+        inside = ((x + 0.5 - cx * cols) / (ax * cols)) ** 2 + \
+            ((y + 0.5 - cy * rows) / (ay * rows)) ** 2 <= 1
+        labels[inside] = index
+    return labels
 
 
 def weighted_distortion(result, importance_weights: np.ndarray) -> float:
@@ -57,11 +83,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--aspect", default="1:1")
     parser.add_argument("--boundary", default="sliding", choices=("sliding", "fixed"))
+    parser.add_argument("--importance", default="auto",
+                        help="importance method (auto, classic, a cue name)")
+    parser.add_argument("--judge", default=None,
+                        help="weigh the distortion by this method's importance map instead "
+                             "of the one used for the warp (so a map does not grade itself)")
+    parser.add_argument("--floor", default=None, type=float,
+                        help="face weight floor (default: the library's)")
     parser.add_argument("--out", default="bench/out/quality")
     args = parser.parse_args()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"aspect {args.aspect}, boundary {args.boundary}; weighted mean of "
+    print(f"aspect {args.aspect}, boundary {args.boundary}, importance {args.importance}, "
+          f"floor {args.floor or 'default'}, judged by {args.judge or 'its own map'}; "
+          "weighted mean of "
           "(sigma_max/sigma_min - 1) over faces, weights = mean importance x area inside "
           "the image")
     print("'top quarter': the same over the faces holding the most important quarter of the area")
@@ -70,10 +105,15 @@ def main() -> None:
     for name, image in photos().items():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            result = retarget(image, aspect=args.aspect, boundary=args.boundary)
+            options = {} if args.floor is None else {"floor": args.floor}
+            result = retarget(image, aspect=args.aspect, boundary=args.boundary,
+                              importance=parse_importance(args.importance), **options)
         rows, cols = image.shape[:2]
         out_rows, out_cols = result.image.shape[:2]
-        importance = mean_importance_per_face(result.mesh, result.importance)
+        judged = result.importance if args.judge is None else cv2.resize(
+            importance_map(image, parse_importance(args.judge)), result.importance.shape[::-1],
+            interpolation=cv2.INTER_AREA)
+        importance = mean_importance_per_face(result.mesh, judged)
         weights = importance * face_areas(result.mesh) * result.mesh.inside_fraction
         ours = weighted_distortion(result, weights)
         order = np.argsort(-importance)
@@ -86,6 +126,16 @@ def main() -> None:
         print(f"{name:<18}{f'{cols}x{rows}':>12}{plain:10.3f}{ours:10.3f}"
               f"{(ours / plain if plain else float('nan')):8.2f}{ours_top:13.3f}"
               f"{result.diagnostics['flipped_faces']:7d}{result.energy:12.4g}")
+        labels = part_labels(name, image.shape)
+        if labels.any():
+            after = warped_labels(result, labels)
+            plain_after = cv2.resize(labels, (out_cols, out_rows),
+                                     interpolation=cv2.INTER_NEAREST)
+            shown = ", ".join(
+                f"{part} {proportion_change(labels == k, after == k):.3f} "
+                f"(resize {proportion_change(labels == k, plain_after == k):.3f})"
+                for k, part in enumerate(PARTS[name], start=1))
+            print(f"{'':<18}parts' proportion change: {shown}")
         resized = cv2.resize(image, (out_cols, out_rows), interpolation=cv2.INTER_AREA)
         heat = cv2.applyColorMap(
             (cv2.resize(result.importance, (cols, rows)) * 255).astype(np.uint8),

@@ -77,3 +77,72 @@ def fine_grained_bytes(blurred, integral, neighbourhoods):
                 )
                 result[y, x] = int(value) & 0xFF
     return result
+
+
+#: The image sides seeding the minimum barrier distance, in the order of its output.
+SIDES = ("top", "bottom", "left", "right")
+#: "Infinite" distance of a pixel not reached yet (finite, so min and max stay plain).
+_UNREACHED = np.float32(1e30)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
+def barrier_distance_per_side(channels, passes):
+    """Minimum barrier distance from each image side, summed over channels (FastMBD).
+
+    ``channels`` is float32 ``(C, rows, cols)``; returns float32 ``(rows, cols, 4)``: for
+    each side of :data:`SIDES`, the sum over channels of the smallest barrier ``max - min``
+    of the channel's values along a 4-connected path from a pixel of that side to each
+    pixel (Zhang et al., "Minimum Barrier Salient Object Detection at 80 FPS", ICCV 2015).
+    ``passes`` raster scans alternate forward (from the left and upper neighbour) and
+    backward (right and lower); three approximate the exact transform closely. The four
+    sides are the innermost axis, so each relaxation is one short vector operation.
+    """
+    count, rows, cols = channels.shape
+    result = np.zeros((rows, cols, 4), dtype=np.float32)
+    upper = np.empty((rows, cols, 4), dtype=np.float32)
+    lower = np.empty((rows, cols, 4), dtype=np.float32)
+    distance = np.empty((rows, cols, 4), dtype=np.float32)
+    for c in range(count):
+        image = channels[c]
+        for y in range(rows):
+            for x in range(cols):
+                for s in range(4):
+                    upper[y, x, s] = image[y, x]
+                    lower[y, x, s] = image[y, x]
+                    distance[y, x, s] = _UNREACHED
+                distance[y, x, 0] = 0.0 if y == 0 else _UNREACHED
+                distance[y, x, 1] = 0.0 if y == rows - 1 else _UNREACHED
+                distance[y, x, 2] = 0.0 if x == 0 else _UNREACHED
+                distance[y, x, 3] = 0.0 if x == cols - 1 else _UNREACHED
+        for scan in range(passes):
+            step = 1 if scan % 2 == 0 else -1
+            for i in range(rows):
+                y = i if step == 1 else rows - 1 - i
+                ny = y - step
+                for j in range(cols):
+                    x = j if step == 1 else cols - 1 - j
+                    nx = x - step
+                    value = image[y, x]
+                    if 0 <= ny < rows:
+                        _relax(upper, lower, distance, y, x, ny, x, value)
+                    if 0 <= nx < cols:
+                        _relax(upper, lower, distance, y, x, y, nx, value)
+        for y in range(rows):
+            for x in range(cols):
+                for s in range(4):
+                    result[y, x, s] += distance[y, x, s]
+    return result
+
+
+@njit(inline="always", fastmath=True)
+def _relax(upper, lower, distance, y, x, ny, nx, value):
+    """Take the path through neighbour ``(ny, nx)`` where its barrier is lower, per side
+    (a neighbour no path has reached yet has no path to extend)."""
+    for s in range(4):
+        high = max(upper[ny, nx, s], value)
+        low = min(lower[ny, nx, s], value)
+        better = (high - low < distance[y, x, s]) & (distance[ny, nx, s] < _UNREACHED)
+        distance[y, x, s] = high - low if better else distance[y, x, s]
+        upper[y, x, s] = high if better else upper[y, x, s]
+        lower[y, x, s] = low if better else lower[y, x, s]
+

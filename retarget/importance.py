@@ -1,9 +1,16 @@
 """Importance of every part of an image, and the per-face weights it induces (§5.3).
 
-The map says where distortion would be noticed: salient regions, strong edges, faces, or
+The map says where distortion would be noticed: salient objects, strong edges, faces, or
 whatever the caller marks. The retargeting energy weights each mesh face by the mean
-importance over its part inside the image, mapped to a positive weight
+importance over its part inside the image (after :func:`dilated_by_cell`, so thin parts
+of objects stay stiff), mapped to a positive weight
 ``floor + (1 - floor) * importance ** gamma``.
+
+The ``"auto"`` map is led by salient objects (:func:`_objects`: the minimum barrier
+distance from the image border, which leaves background texture of any contrast low);
+colour contrast, edges and fine-grained saliency add detail near those objects only, and
+detected faces are protected on top. The blend before it, which fires on every blade of
+grass, is kept as ``"classic"``.
 
 Maps are computed at a reduced working resolution (at most ``max_side`` pixels on the long
 side, 512 by default): spectral residual saliency works on a 64 x 64 spectrum anyway, and
@@ -27,14 +34,18 @@ from retarget.images import check_image
 
 __all__ = [
     "ANALYSIS_SIDE",
+    "CLASSIC_METHOD",
     "DEFAULT_FLOOR",
     "DEFAULT_GAMMA",
     "DEFAULT_METHOD",
     "EDGE_SCALE",
+    "FLOOR_EXPONENT",
     "IMPORTANCE_METHODS",
+    "MIN_FLOOR",
     "PROTECT_WEIGHT",
     "ImportanceLayers",
     "combine_user_map",
+    "dilated_by_cell",
     "face_weights",
     "fine_grained_saliency",
     "importance_at",
@@ -42,16 +53,24 @@ __all__ = [
     "importance_map",
     "map_pixel_faces",
     "mean_importance_per_face",
+    "squeeze_floor",
     "working_image",
     "working_shape",
 ]
 
 IMPORTANCE_METHODS: tuple[str, ...] = (
-    "spectral_residual", "fine_grained", "contrast", "edges", "faces",
+    "spectral_residual", "fine_grained", "contrast", "edges", "objects", "faces",
 )
 
 #: The ``"auto"`` combination: weights of the blended cues, faces protected on top.
+#: Salient objects lead; contrast, edges and fine-grained saliency count near them only
+#: (see :func:`importance_map`). Chosen on ``bench/objects.py`` and ``bench/quality.py``.
 DEFAULT_METHOD: Mapping[str, float] = {
+    "objects": 0.7, "contrast": 0.15, "edges": 0.1, "fine_grained": 0.05, "faces": 1.0,
+}
+#: The ``"classic"`` combination, ``"auto"`` until salient objects were a cue: colour
+#: contrast, edges and fine-grained saliency. It fires on background texture.
+CLASSIC_METHOD: Mapping[str, float] = {
     "contrast": 0.5, "edges": 0.3, "fine_grained": 0.2, "faces": 1.0,
 }
 #: Saliency and edge cues are computed on a copy at most this large: mesh cells span
@@ -62,6 +81,11 @@ ANALYSIS_SIDE = 256
 EDGE_SCALE = 100.0
 #: Weight of the least important face relative to the most important one.
 DEFAULT_FLOOR = 0.02
+#: Lowest floor of ``floor="auto"`` (:func:`squeeze_floor`), reached at a squeeze of 1.6.
+MIN_FLOOR = 0.002
+#: How fast the ``"auto"`` floor falls with the squeeze (measured on bench/objects.py:
+#: exponents 3 and 5 against fixed floors of 0.02, 0.005 and 0.002).
+FLOOR_EXPONENT = 5.0
 #: Exponent on the importance before the floor is applied.
 DEFAULT_GAMMA = 2.0
 #: Weight of a fully protected cell (faces, the user's protect mask), against at most 1
@@ -87,9 +111,11 @@ def importance_map(
     image : (rows, cols) or (rows, cols, 3 | 4) array
         uint8, uint16 or float32 (in [0, 1]); RGB channel order. Alpha is ignored.
     method : str or mapping
-        ``"auto"`` (:data:`DEFAULT_METHOD`), ``"none"`` (uniform zero, for a user map
+        ``"auto"`` (:data:`DEFAULT_METHOD`), ``"classic"`` (:data:`CLASSIC_METHOD`, the
+        ``"auto"`` of earlier versions), ``"none"`` (uniform zero, for a user map
         alone), one of :data:`IMPORTANCE_METHODS`, or a mapping from those names to
-        non-negative weights. Saliency and edge cues are blended by their weights;
+        non-negative weights. Saliency and edge cues are blended by their weights; when
+        ``objects`` is among them, the others count only near salient objects.
         ``faces`` is a protection: detected faces are raised to at least their weight.
     user_map : (r, c) array, optional
         An importance image of any size (resized to the image), finite, scaled to [0, 1]
@@ -278,6 +304,42 @@ def mean_importance_per_face(mesh, importance: ArrayLike,
     return mean
 
 
+def dilated_by_cell(importance: ArrayLike, cell_pixels: float,
+                    radius: float = 0.5) -> FloatMap:
+    """The importance map dilated (grey maximum) over a disk of ``radius`` cells.
+
+    A face's weight is the mean importance over it; for a face half inside an object
+    that is half the object's, so thin parts (legs, poles, tails) would bend. Dilating
+    the map by about half a cell first gives every face that an object reaches the
+    object's importance, while a face in the background a cell away keeps its own.
+
+    Parameters
+    ----------
+    importance : (r, c) array
+        The importance map.
+    cell_pixels : float
+        A mesh cell's edge in map pixels (positive).
+    radius : float
+        Non-negative, in cells; 0 returns the map unchanged (as float32).
+
+    Returns
+    -------
+    dilated : (r, c) float32 array
+    """
+    imp = np.asarray(importance, dtype=np.float32)
+    if imp.ndim != 2 or imp.size == 0:
+        raise ValueError(f"importance must be a non-empty 2-D map, got shape {imp.shape}")
+    if not (np.isfinite(cell_pixels) and cell_pixels > 0):
+        raise ValueError(f"cell_pixels must be a positive number, got {cell_pixels!r}")
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ValueError(f"radius must be a non-negative number of cells, got {radius!r}")
+    pixels = round(radius * cell_pixels)
+    if pixels < 1:
+        return imp.copy()
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pixels + 1, 2 * pixels + 1))
+    return cv2.dilate(imp, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
 def face_weights(
     importance: ArrayLike, *, floor: float = DEFAULT_FLOOR, gamma: float = DEFAULT_GAMMA
 ) -> NDArray[np.float64]:
@@ -305,6 +367,37 @@ def face_weights(
     if not np.all(np.isfinite(imp)):
         raise ValueError("importance must be finite")
     return floor + (1.0 - floor) * imp**gamma
+
+
+def squeeze_floor(scale_x: float, scale_y: float) -> float:
+    """The weight floor of ``floor="auto"``: lower the more the aspect ratio changes.
+
+    ``DEFAULT_FLOOR / squeeze ** FLOOR_EXPONENT``, clipped to ``[MIN_FLOOR,
+    DEFAULT_FLOOR]``, where ``squeeze = max(sx, sy) / min(sx, sy)`` is how much the two
+    axes are scaled against each other. The unimportant cells must absorb the whole
+    change of proportions: at 4:3 -> 1:1 a floor of 0.02 leaves them stiff enough that
+    objects give way (disks over brick changed by up to 1.05 in ``bench/objects.py``),
+    at 0.005 they change by 1.01 at most; at 16:9 -> 1:1 the same holds from 0.02 to
+    0.002. A floor below :data:`MIN_FLOOR` shrinks objects (the energy does not
+    penalise uniform scaling) and folds more cells.
+
+    Parameters
+    ----------
+    scale_x, scale_y : float
+        Output over input width, and height (positive).
+
+    Returns
+    -------
+    floor : float
+        In ``[MIN_FLOOR, DEFAULT_FLOOR]``; :data:`DEFAULT_FLOOR` when the proportions do
+        not change.
+    """
+    for name, value in (("scale_x", scale_x), ("scale_y", scale_y)):
+        if isinstance(value, bool) or not (isinstance(value, int | float | np.number)
+                                           and np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    squeeze = max(scale_x, scale_y) / min(scale_x, scale_y)
+    return float(np.clip(DEFAULT_FLOOR / squeeze**FLOOR_EXPONENT, MIN_FLOOR, DEFAULT_FLOOR))
 
 
 def working_shape(shape: tuple[int, ...], max_side: int | None) -> tuple[int, int]:
@@ -356,11 +449,14 @@ def _method_weights(method: str | Mapping[str, float]) -> dict[str, float]:
     if isinstance(method, str):
         if method == "auto":
             return dict(DEFAULT_METHOD)
+        if method == "classic":
+            return dict(CLASSIC_METHOD)
         if method == "none":
             return {}
         if method not in IMPORTANCE_METHODS:
             raise ValueError(
-                f"method must be 'auto', 'none', one of {IMPORTANCE_METHODS} or a mapping, "
+                f"method must be 'auto', 'classic', 'none', one of {IMPORTANCE_METHODS} "
+                f"or a mapping, "
                 f"got {method!r}"
             )
         return {method: 1.0}
@@ -377,7 +473,13 @@ def _method_weights(method: str | Mapping[str, float]) -> dict[str, float]:
 
 
 def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, FloatMap]:
-    """The blended cues with faces raised to their weight, and the face mask alone."""
+    """The blended cues with faces raised to their weight, and the face mask alone.
+
+    With ``objects`` in the blend, the other cues count only near salient objects
+    (:func:`_near_objects`): edges and saliency then add the parts of an object whose
+    colour the border shares (a saucer on a table of its colour), but not the texture of
+    the background, on which they fire as strongly as on the object.
+    """
     shape = image.shape[:2]
     small, _ = working_image(image, ANALYSIS_SIDE)
     bgr, gray = _as_bgr_and_gray(small)
@@ -385,17 +487,24 @@ def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, 
     total = 0.0
     cues = {"spectral_residual": _spectral_residual, "fine_grained": _fine_grained,
             "contrast": _contrast, "edges": _edges}
+    near = None
+    if weights.get("objects", 0.0) > 0:
+        salient = _objects(bgr, gray)
+        blend += np.float32(weights["objects"]) * salient
+        total += weights["objects"]
+        near = _near_objects(salient)
     for name, compute in cues.items():
         weight = weights.get(name, 0.0)
         if weight > 0:
-            blend += np.float32(weight) * compute(bgr, gray)
+            cue = compute(bgr, gray)
+            blend += np.float32(weight) * (cue if near is None else cue * near)
             total += weight
     if total > 0:
         # A blend of several cues is rarely 1 anywhere: stretch it so its 99th percentile
         # is, as each cue is, unless the whole image is flat.
         blend /= np.float32(total)
         top = float(np.percentile(blend, 99.0))
-        if len(cues.keys() & weights.keys()) > 1 and top > 0.05:
+        if len(weights.keys() & {*cues, "objects"}) > 1 and top > 0.05:
             blend = np.clip(blend / np.float32(top), 0.0, 1.0)
     if blend.shape != shape:
         blend = cv2.resize(blend, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
@@ -511,6 +620,69 @@ def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     smooth = cv2.GaussianBlur(magnitude, (0, 0), max(1.0, 0.01 * max(gray.shape)))
     top = max(float(np.percentile(smooth, 99.0)), EDGE_SCALE)
     return np.clip(smooth / np.float32(top), 0.0, 1.0)
+
+
+#: The salient-object cue works at most this many pixels on the long side: objects worth
+#: keeping span many cells, and the coarser copy averages background texture away.
+OBJECT_SIDE = 128
+#: Raster passes of the minimum barrier distance transform (three, as Zhang et al.).
+BARRIER_PASSES = 3
+
+
+def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
+    """Salient objects by the minimum barrier distance from the image border (Zhang et al.,
+    ICCV 2015), robust to an object that touches one side.
+
+    A pixel is background when a path from the border reaches it without crossing a
+    colour barrier: texture of any contrast is connected to the border through its own
+    colours, a whole object is not. The barrier distance is computed from each side
+    separately (Lab, summed over channels) and the largest of the four is dropped, so an
+    object cut by one side is still found from the other three, and a scene whose top
+    and bottom differ (sky, ground) is not taken for an object.
+    """
+    small, _ = working_image(bgr, OBJECT_SIDE)
+    lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB).astype(np.float32)
+    lab = cv2.GaussianBlur(lab, (0, 0), 1.0)
+    channels = np.ascontiguousarray(lab.transpose(2, 0, 1))
+    from retarget import _saliency
+
+    per_side = _saliency.barrier_distance_per_side(channels, BARRIER_PASSES)
+    barrier = per_side.sum(axis=2) - per_side.max(axis=2)
+    salient = _stretched(barrier)
+    if salient.shape != gray.shape:
+        salient = cv2.resize(salient, (gray.shape[1], gray.shape[0]),
+                             interpolation=cv2.INTER_LINEAR)
+    return salient
+
+
+def _stretched(values: NDArray[np.float32]) -> FloatMap:
+    """Scale to [0, 1] by the 99th percentile and push apart the two sides of the Otsu
+    threshold with a sigmoid: the map says object or background, not how much."""
+    top = float(np.percentile(values, 99.0))
+    if top <= OBJECT_MIN_BARRIER:
+        return np.zeros(values.shape, dtype=np.float32)
+    scaled = np.clip(values / np.float32(top), 0.0, 1.0)
+    threshold, _ = cv2.threshold((scaled * 255).astype(np.uint8), 0, 255,
+                                 cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    centre = np.float32(max(threshold / 255.0, 0.1))
+    return (1.0 / (1.0 + np.exp(-OBJECT_SHARPNESS * (scaled - centre)))).astype(np.float32)
+
+
+def _near_objects(salient: FloatMap) -> FloatMap:
+    """1 on and around salient objects, fading to 0 about :data:`OBJECT_NEIGHBOURHOOD` of
+    the long side away: where other cues may add importance."""
+    radius = max(1, round(OBJECT_NEIGHBOURHOOD * max(salient.shape)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    grown = cv2.dilate(salient, kernel, borderType=cv2.BORDER_REPLICATE)
+    return cv2.GaussianBlur(grown, (0, 0), radius / 2)
+
+
+#: Reach of the other cues around salient objects, as a fraction of the long side.
+OBJECT_NEIGHBOURHOOD = 0.04
+#: Barrier (Lab units summed over three sides) below which nothing stands out: flat image.
+OBJECT_MIN_BARRIER = 15.0
+#: Slope of the sigmoid around the Otsu threshold, per unit of the scaled barrier.
+OBJECT_SHARPNESS = 20.0
 
 
 #: Faces are detected on a copy at most this many pixels on the long side: a face small

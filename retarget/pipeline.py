@@ -36,13 +36,14 @@ from retarget.coordinates import FAMILIES, signed_area
 from retarget.energy import conformal_energy_matrix
 from retarget.images import check_image
 from retarget.importance import (
-    DEFAULT_FLOOR,
     DEFAULT_GAMMA,
     PROTECT_WEIGHT,
+    dilated_by_cell,
     face_weights,
     importance_layers,
     map_pixel_faces,
     mean_importance_per_face,
+    squeeze_floor,
     working_image,
     working_shape,
 )
@@ -74,6 +75,9 @@ MIN_CELL = 6.0
 #: Working resolution of the importance map: at least this many map pixels per cell edge,
 #: and at least 256 on the long side.
 MAP_PIXELS_PER_CELL = 6.0
+#: Radius, in cells, of the dilation of the importance map before the per-face means
+#: (:func:`retarget.importance.dilated_by_cell`): keeps thin parts of objects stiff.
+FACE_DILATION = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,8 +104,8 @@ class RetargetResult:
         mesh is built while the importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
-        ``not_converged``, ``mean_iterations``, ``max_iterations``, ``cell``, ``faces``,
-        ``vertices``.
+        ``not_converged``, ``mean_iterations``, ``max_iterations``, ``stiffening_rounds``,
+        ``floor`` (the weight floor used), ``cell``, ``faces``, ``vertices``.
     """
 
     image: NDArray
@@ -127,7 +131,7 @@ def retarget(
     importance_map: ArrayLike | None = None,
     protect_mask: ArrayLike | None = None,
     importance_mode: Literal["add", "replace"] = "add",
-    floor: float = DEFAULT_FLOOR,
+    floor: float | Literal["auto"] = "auto",
     gamma: float = DEFAULT_GAMMA,
     interpolation: str = "bilinear",
     accuracy: str = "fast",
@@ -163,8 +167,14 @@ def retarget(
         A user importance image and/or a mask of regions to protect, any size.
     importance_mode : {"add", "replace"}
         Combine the user's map with the automatic one (pixelwise maximum) or use it alone.
-    floor, gamma : float
-        Face weight ``floor + (1 - floor) * importance ** gamma``.
+    floor : float or "auto"
+        Weight of the least important face, in (0, 1]: the face weight is ``floor +
+        (1 - floor) * importance ** gamma``. ``"auto"`` lowers it from
+        :data:`~retarget.importance.DEFAULT_FLOOR` (0.02) as the aspect change grows
+        (:func:`~retarget.importance.squeeze_floor`), so the background can absorb strong
+        squeezes; the value used is in ``diagnostics["floor"]``.
+    gamma : float
+        Exponent of the face weight.
     interpolation : {"bilinear", "nearest", "bicubic"}
         Sampling of the source.
     accuracy : {"fast", "exact"}
@@ -198,6 +208,10 @@ def retarget(
     if boundary not in ("sliding", "fixed"):
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
+    if isinstance(floor, str):
+        if floor != "auto":
+            raise ValueError(f"floor must be a number in (0, 1] or 'auto', got {floor!r}")
+        floor = squeeze_floor(out_width / cols, out_height / rows)
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1
     ):
@@ -240,7 +254,9 @@ def retarget(
             pending.result() if pending is not None else geometry())
 
     tic = time.perf_counter()
-    per_face = mean_importance_per_face(grid, importance_small, pixel_faces)
+    cell_pixels = edge * map_shape[1] / cols
+    peak = dilated_by_cell(importance_small, cell_pixels, FACE_DILATION)
+    per_face = mean_importance_per_face(grid, peak, pixel_faces)
     weights = face_weights(per_face, floor=floor, gamma=gamma) * grid.inside_fraction
     if layers.protected.any():
         protected = mean_importance_per_face(grid, layers.protected, pixel_faces)
@@ -272,6 +288,7 @@ def retarget(
         "mean_iterations": float(rendered.mean_iterations),
         "max_iterations": int(rendered.max_iterations),
         "stiffening_rounds": rounds,
+        "floor": float(floor),
         "cell": float(edge),
         "faces": int(grid.faces.shape[0]),
         "vertices": int(grid.vertices.shape[0]),
