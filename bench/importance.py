@@ -4,7 +4,8 @@ saliency against OpenCV's ``StaticSaliencyFineGrained`` in the same run.
     python bench/importance.py [--runs 21]
 
 Each photo (skimage.data) is shrunk as the pipeline shrinks a 1 MP 4:3 photo (long side
-256). Prints the median time of every cue, and of ``fine_grained_saliency`` (numba) next to
+256). Prints the median time of every cue, the salient-object cue's against the
+fine-grained cue's (issue: it must cost no more), and of ``fine_grained_saliency`` (numba) next to
 OpenCV's ``computeSaliency`` on the same image, with their ratio and whether the two maps
 are equal bit for bit.
 """
@@ -49,13 +50,17 @@ def report(name: str, runs: int, opencv: cv2.saliency.StaticSaliencyFineGrained)
         "contrast": lambda: importance._contrast(bgr, gray),
         "edges": lambda: importance._edges(bgr, gray),
         "fine_grained": lambda: importance._fine_grained(bgr, gray),
+        "objects": lambda: importance._objects(bgr, gray),
         "faces": lambda: importance._faces(gray),
     }
-    shown = "  ".join(f"{k} {median_ms(f, runs):5.2f}" for k, f in cues.items())
+    times = {k: median_ms(f, runs) for k, f in cues.items()}
+    shown = "  ".join(f"{k} {t:5.2f}" for k, t in times.items())
     ours = median_ms(lambda: fine_grained_saliency(gray), runs)
     theirs = median_ms(lambda: opencv.computeSaliency(bgr), runs)
     equal = np.array_equal(fine_grained_saliency(gray), opencv.computeSaliency(bgr)[1])
     print(f"{name:<10} {small.shape[1]}x{small.shape[0]}  resize {resize:5.2f}  {shown}")
+    print(f"{'':<10} salient objects / fine-grained cue: "
+          f"{times['objects'] / times['fine_grained']:4.2f}")
     print(f"{'':<10} fine-grained saliency: ours {ours:5.2f}, OpenCV {theirs:5.2f} "
           f"({theirs / ours:3.1f}x), equal bit for bit: {equal}")
 

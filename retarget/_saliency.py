@@ -146,3 +146,21 @@ def _relax(upper, lower, distance, y, x, ny, nx, value):
         upper[y, x, s] = high if better else upper[y, x, s]
         lower[y, x, s] = low if better else lower[y, x, s]
 
+
+
+@njit(cache=True, nogil=True)
+def sum_without_largest(per_side):
+    """``per_side.sum(axis=2) - per_side.max(axis=2)`` of a ``(rows, cols, 4)`` array: the
+    barrier from the three sides most connected to each pixel (numpy's reductions over a
+    trailing axis of four cost more than the transform itself)."""
+    rows, cols, sides = per_side.shape
+    result = np.empty((rows, cols), dtype=np.float32)
+    for y in range(rows):
+        for x in range(cols):
+            total = np.float32(0.0)
+            largest = per_side[y, x, 0]
+            for s in range(sides):
+                total += per_side[y, x, s]
+                largest = max(largest, per_side[y, x, s])
+            result[y, x] = total - largest
+    return result

@@ -647,7 +647,7 @@ def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     from retarget import _saliency
 
     per_side = _saliency.barrier_distance_per_side(channels, BARRIER_PASSES)
-    barrier = per_side.sum(axis=2) - per_side.max(axis=2)
+    barrier = _saliency.sum_without_largest(per_side)
     salient = _stretched(barrier)
     if salient.shape != gray.shape:
         salient = cv2.resize(salient, (gray.shape[1], gray.shape[0]),

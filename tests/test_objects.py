@@ -185,3 +185,9 @@ def test_single_objects_keep_their_proportions(scene_name, source, target):
     plain = objects.evaluate(scene, target, "resize")
     assert plain.changes[0] > 1.3  # the case is a real squeeze
     assert ours.changes[0] <= TOLERANCE
+
+
+def test_sum_without_largest_side_is_the_numpy_expression():
+    per_side = np.random.default_rng(3).random((9, 11, 4)).astype(np.float32) * 100
+    np.testing.assert_allclose(_saliency.sum_without_largest(per_side),
+                               per_side.sum(axis=2) - per_side.max(axis=2), rtol=1e-6)
