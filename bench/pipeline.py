@@ -1,11 +1,14 @@
-"""End-to-end retargeting speed per stage, against PyPI seam-carving in the same run.
+"""End-to-end retargeting speed per stage and per aspect change, against a bare remap.
 
-    python bench/pipeline.py [--runs 5] [--seam-big]
+    python bench/pipeline.py [--runs 3] [--big-runs 1] [--no-big]
 
-Jobs: 4:3 photos (skimage.data, resized) to 1:1, at 1 megapixel (1155 x 866) and 12
-megapixels (4000 x 3000). Prints the median time of each stage and the total, and the
-ratio to ``seam_carving.resize`` (1.1.0, backward energy) on the same 1 MP job; with
-``--seam-big`` also on the 12 MP job (minutes).
+Cases: 4:3 -> 1:1, 16:9 -> 1:1, 1:1 -> 16:9 and 4:3 -> 9:16, each on photos of
+skimage.data resized to about 1 megapixel and 12 megapixels. Prints, per case, the
+median (over runs, then over photos) of each stage (importance, mesh, solve, render,
+total) and the number of fold-over stiffening rounds, every time as a multiple of a bare
+1 MP ``cv2.remap`` (bilinear, RGB uint8, float32 maps) measured in the same run, and the
+total relative to the 4:3 -> 1:1 case of the same size. Targets (issue 14): each 1 MP case
+within 12x remap and within 1.5x of the 4:3 -> 1:1 case.
 """
 
 from __future__ import annotations
@@ -22,6 +25,15 @@ from skimage import data
 from retarget.pipeline import retarget
 
 PHOTOS = ("chelsea", "coffee", "astronaut")
+#: (label, source width:height, target aspect)
+CASES = (
+    ("4:3 -> 1:1", (4, 3), "1:1"),
+    ("16:9 -> 1:1", (16, 9), "1:1"),
+    ("1:1 -> 16:9", (1, 1), "16:9"),
+    ("4:3 -> 9:16", (4, 3), "9:16"),
+)
+STAGES = ("importance", "mesh", "solve", "render", "total")
+SIZES = (("1 MP", 1.0e6), ("12 MP", 12.0e6))
 
 
 def photo(name: str, width: int, height: int) -> np.ndarray:
@@ -31,52 +43,74 @@ def photo(name: str, width: int, height: int) -> np.ndarray:
     return cv2.resize(image, (width, height), interpolation=cv2.INTER_CUBIC)
 
 
-def time_pipeline(image: np.ndarray, runs: int) -> dict[str, float]:
-    retarget(image, aspect="1:1")  # warm caches (element matrices, JIT, cascades)
-    stages: dict[str, list[float]] = {}
+def source_size(pixels: float, ratio: tuple[int, int]) -> tuple[int, int]:
+    """(width, height) with about ``pixels`` pixels and the ratio ``w:h``."""
+    w, h = ratio
+    height = round((pixels * h / w) ** 0.5)
+    return round(height * w / h), height
+
+
+def remap_seconds(runs: int = 50) -> float:
+    """Median time of a bare bilinear ``cv2.remap`` of a 1 MP RGB image (1155 x 866)."""
+    rows, cols = 866, 1155
+    image = np.random.default_rng(0).integers(0, 256, (rows, cols, 3), dtype=np.uint8)
+    y, x = np.mgrid[:rows, :cols].astype(np.float32)
+    map_x, map_y = x * 0.97 + 3.0, y * 0.98 + 2.0
+    cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR)
+    times = []
     for _ in range(runs):
+        tic = time.perf_counter()
+        cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR)
+        times.append(time.perf_counter() - tic)
+    return statistics.median(times)
+
+
+def time_case(image: np.ndarray, aspect: str, runs: int) -> dict[str, float]:
+    """Median stage times (seconds), stiffening rounds and flips of ``retarget`` over runs,
+    and ``remap``, the median bare remap measured between the runs (the machine's speed
+    drifts within a run, so each case gets its own baseline)."""
+    stages: dict[str, list[float]] = {"remap": []}
+    for _ in range(runs):
+        stages["remap"].append(remap_seconds(9))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            result = retarget(image, aspect="1:1")
-        for key, value in result.timings.items():
-            stages.setdefault(key, []).append(value)
+            result = retarget(image, aspect=aspect)
+        for key in STAGES:
+            stages.setdefault(key, []).append(result.timings[key])
+        stages.setdefault("rounds", []).append(result.diagnostics["stiffening_rounds"])
+        stages.setdefault("flipped", []).append(result.diagnostics["flipped_faces"])
     return {key: statistics.median(values) for key, values in stages.items()}
-
-
-def time_seam_carving(image: np.ndarray) -> float | None:
-    try:
-        import seam_carving
-    except ImportError:
-        return None
-    side = min(image.shape[:2])
-    start = time.perf_counter()
-    seam_carving.resize(image, (side, side), energy_mode="backward", order="width-first")
-    return time.perf_counter() - start
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=5)
-    parser.add_argument("--seam-big", action="store_true", help="seam-carve 12 MP too")
+    parser.add_argument("--runs", type=int, default=3, help="runs per 1 MP photo")
+    parser.add_argument("--big-runs", type=int, default=1, help="runs per 12 MP photo")
+    parser.add_argument("--no-big", action="store_true", help="skip the 12 MP cases")
     args = parser.parse_args()
-    print(f"OpenCV threads {cv2.getNumThreads()}, retarget default settings, median of "
-          f"{args.runs} runs")
-    for label, (width, height) in (("1 MP", (1155, 866)), ("12 MP", (4000, 3000))):
-        totals = []
-        for name in PHOTOS:
-            image = photo(name, width, height)
-            stages = time_pipeline(image, args.runs)
-            totals.append(stages["total"])
-            shown = "  ".join(f"{k} {v * 1e3:7.1f} ms" for k, v in stages.items())
-            print(f"{label:>5} {name:<10} {shown}")
-            if name == PHOTOS[0] and (label == "1 MP" or args.seam_big):
-                seconds = time_seam_carving(image)
-                if seconds is None:
-                    print("      seam-carving not installed (pip install seam-carving==1.1.0)")
-                else:
-                    print(f"      seam-carving {seconds:.2f} s -> retarget is "
-                          f"{seconds / stages['total']:.0f}x faster")
-        print(f"{label:>5} median total over photos: {statistics.median(totals) * 1e3:.1f} ms")
+    # Warm caches (element matrices, JIT, cascades) before anything is timed.
+    retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")
+    print(f"OpenCV threads {cv2.getNumThreads()}; bare 1 MP remap measured between runs; "
+          f"photos {', '.join(PHOTOS)}; medians over {args.runs} runs "
+          f"(1 MP) / {args.big_runs} (12 MP), then over photos; times in bare remaps")
+    header = "".join(f"{s:>11}" for s in STAGES)
+    for label, pixels in SIZES:
+        if args.no_big and pixels > 2e6:
+            continue
+        runs = args.runs if pixels < 2e6 else args.big_runs
+        print(f"\n{label:<6}{'case':<14}{header}{'rounds':>8}{'flips':>7}"
+              f"{'vs 4:3->1:1':>13}{'remap':>10}")
+        reference = None
+        for case, ratio, aspect in CASES:
+            width, height = source_size(pixels, ratio)
+            per_photo = [time_case(photo(name, width, height), aspect, runs) for name in PHOTOS]
+            median = {k: statistics.median(p[k] for p in per_photo) for k in per_photo[0]}
+            remap = median["remap"]
+            relative = median["total"] / remap
+            reference = relative if reference is None else reference
+            shown = "".join(f"{median[s] / remap:10.1f}x" for s in STAGES)
+            print(f"{'':<6}{case:<14}{shown}{median['rounds']:8g}{median['flipped']:7g}"
+                  f"{relative / reference:12.2f}x{remap * 1e3:8.2f}ms")
 
 
 if __name__ == "__main__":

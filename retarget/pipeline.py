@@ -331,9 +331,18 @@ def _solve_without_foldovers(
     weights = weights.copy()
     rounds = 0
 
+    solver: ConformalSolver | None = None
+
     def attempt(trial: NDArray[np.float64]):
+        # New weights keep the energy's sparsity pattern: after the first round the
+        # solver refactorises numerically only (its ordering and symbolic analysis stay).
+        nonlocal solver
         matrix = conformal_energy_matrix(grid, coordinates, trial)
-        deformed = ConformalSolver(matrix, constraints).solve()
+        if solver is None:
+            solver = ConformalSolver(matrix, constraints)
+        else:
+            solver.refactor(matrix)
+        deformed = solver.solve()
         return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height)
 
     deformed, matrix, folded = attempt(weights)

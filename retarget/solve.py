@@ -23,13 +23,28 @@ constraint (one coordinate of the image of a point,
 :func:`~retarget.constraints.sliding_border`) one, unless it sits at a vertex (a unit
 row), when it fixes that real unknown like a coordinate constraint.
 
+Real problems (the sliding border of the pipeline) are factorised by a symmetric
+LDL^T (:mod:`qdldl`, with its AMD ordering) of the quasi-definite matrix
+``[[Q + rho G^T G, G^T], [G, -delta I]]``: with the constraints pinning a similarity,
+``Q + rho G^T G`` is positive definite, so an LDL^T exists in any order, and its inertia
+(the signs of D: V positive, L negative) certifies it. The augmented term leaves the
+solution unchanged (it vanishes on ``G x = g``; the right-hand side absorbs it), the tiny
+``delta`` is removed by iterative refinement against the unregularised KKT system, so
+the constraints hold to rounding. On the pipeline's 1 MP systems (2,452 unknowns, 292
+border rows) this factorises 2 times faster than SuperLU, fills 2.6 times less, and a
+numeric refactorisation (:meth:`ConformalSolver.refactor`: new weights, same pattern)
+is 3.5 times faster. Complex problems with in-face rows, whose KKT is Hermitian
+indefinite, keep SuperLU (``method="lu"`` forces it everywhere).
+
 Because the solution is linear in the prescribed values, one factorisation serves every
 re-solve with new targets (interactive dragging): :meth:`ConformalSolver.solve`.
 
 Singular systems (constraints that do not pin the map, or that depend on each other) are
-reported as ``ValueError``: SuperLU raises on an exactly zero pivot, a nearly zero one
-shows as a huge solution for a fixed generic right-hand side (a lower bound of the
-condition number, against :data:`CONDITION_LIMIT`), and every solve checks its residual.
+reported as ``ValueError``: SuperLU raises on an exactly zero pivot and LDL^T on a wrong
+inertia; a nearly zero pivot shows as a huge solution for a fixed generic right-hand side
+(a lower bound of the condition number, against :data:`CONDITION_LIMIT`), and every solve
+checks its residual (dependent rows leave the regularised system solvable but not the
+refinement, whose residual then stays large).
 """
 
 from __future__ import annotations
@@ -40,6 +55,7 @@ import threading
 from collections import OrderedDict
 
 import numpy as np
+import qdldl
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
@@ -60,6 +76,14 @@ CONDITION_LIMIT = 1e12
 #: KKT sparsity patterns whose fill-reducing ordering is kept for reuse (a batch or a
 #: service sees the same mesh and border pattern for every image of one size).
 ORDERING_CACHE_SIZE = 16
+#: Regularisation ``delta`` of the quasi-definite LDL^T, relative to ``|Q|``. On the
+#: pipeline's systems 1e-10 needs the fewest refinement steps (2-3): larger ones converge
+#: slowly, smaller ones lose digits in the factorisation.
+LDL_REGULARISATION = 1e-10
+#: Most iterative refinement steps of an LDL^T solve.
+REFINEMENT_STEPS = 10
+#: Factorisation methods of :class:`ConformalSolver`.
+METHODS = ("auto", "ldl", "lu")
 #: Relative tolerance for two duplicated constraints to count as equal.
 DUPLICATE_TOLERANCE = 1e-12
 #: Source points closer than this (relative to the mesh extent) are the same point.
@@ -77,6 +101,10 @@ class ConformalSolver:
     constraints : Constraints
         On V vertices. Duplicated point constraints (same source point) and duplicated
         coordinate constraints are merged if their targets agree.
+    method : {"auto", "ldl", "lu"}
+        ``"auto"``: LDL^T for real (coordinate, sliding) problems, SuperLU for complex
+        ones; ``"lu"``: SuperLU always; ``"ldl"``: LDL^T, a ``ValueError`` for complex
+        problems.
 
     Raises
     ------
@@ -89,9 +117,17 @@ class ConformalSolver:
     --------
     >>> solver = ConformalSolver(C, constraints)   # factorise once       # doctest: +SKIP
     >>> w = solver.solve(new_targets)              # cheap re-solve       # doctest: +SKIP
+    >>> solver.refactor(C_reweighted)              # new weights, same pattern # doctest: +SKIP
     """
 
-    def __init__(self, matrix: ArrayLike | sp.spmatrix, constraints: Constraints) -> None:
+    def __init__(
+        self,
+        matrix: ArrayLike | sp.spmatrix,
+        constraints: Constraints,
+        method: str = "auto",
+    ) -> None:
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if not isinstance(constraints, Constraints):
             raise ValueError(
                 f"constraints must be retarget.constraints.Constraints, got "
@@ -158,13 +194,45 @@ class ConformalSolver:
             )
             similarity = _real_similarities(constraints)
             self._check_rank(similarity, 4, "enough coordinates to pin a similarity")
-            a, b = self._matrix.real, self._matrix.imag
-            quadratic = sp.bmat([[a, -b], [b, a]], format="csr")
+            quadratic = _real_form(self._matrix)
+        if self.is_complex and method == "ldl":
+            raise ValueError(
+                "method 'ldl' needs a real problem (coordinate or row constraints); "
+                "complex point constraints use 'lu' or 'auto'"
+            )
         self._constraint_values(None, None)  # duplicates must agree
         self._fixed = fixed
-        self._quadratic = quadratic
-        self._core = _EliminatedKKT(quadratic, fixed, sp.csr_matrix(rows))
+        self._core = _EliminatedKKT(quadratic, fixed, sp.csr_matrix(rows), method)
         self._schur: NDArray[np.complex128] | None = None
+
+    @property
+    def method(self) -> str:
+        """The factorisation in use: ``"ldl"`` (qdldl) or ``"lu"`` (SuperLU)."""
+        return self._core.method
+
+    def refactor(self, matrix: ArrayLike | sp.spmatrix) -> None:
+        """Factorise a new energy matrix under the same constraints, in place.
+
+        For new face weights on the same mesh the sparsity pattern is unchanged, and the
+        LDL^T path refactorises numerically only, reusing its ordering and symbolic
+        analysis (a changed pattern is factorised afresh). Later :meth:`solve` calls use
+        the new matrix.
+
+        Parameters
+        ----------
+        matrix : (V, V) complex sparse matrix
+            Hermitian PSD, as in the constructor.
+
+        Raises
+        ------
+        ValueError
+            As the constructor, for a bad matrix or a singular system.
+        """
+        checked = _check_matrix(matrix, self._constraints.vertex_count)
+        quadratic = checked if self.is_complex else _real_form(checked)
+        self._core.refactor(quadratic)
+        self._matrix = checked
+        self._schur = None
 
     # ------------------------------------------------------------------------ solving
 
@@ -352,9 +420,19 @@ def solve_conformal(
 
 
 class _EliminatedKKT:
-    """min x^* Q x subject to x[fixed] = a and G x = g; Q over R or C, factorised once."""
+    """min x^* Q x subject to x[fixed] = a and G x = g; Q over R or C, factorised once.
 
-    def __init__(self, quadratic: sp.csr_matrix, fixed: NDArray[np.intp], rows: sp.csr_matrix):
+    ``method``: "auto" or "ldl" factorise real problems by :class:`_QuasiDefiniteLDL`,
+    everything else by SuperLU (:class:`_SuperLUKKT`).
+    """
+
+    def __init__(
+        self,
+        quadratic: sp.csr_matrix,
+        fixed: NDArray[np.intp],
+        rows: sp.csr_matrix,
+        method: str = "auto",
+    ):
         size = quadratic.shape[0]
         mask = np.ones(size, dtype=bool)
         mask[fixed] = False
@@ -362,17 +440,13 @@ class _EliminatedKKT:
         self.fixed = fixed
         self.size = size
         self.row_count = rows.shape[0]
-        self._order: NDArray[np.intp] | None = None  # a reused symmetric ordering
+        real = not np.iscomplexobj(quadratic.dtype.type(0))
+        self.method = "ldl" if real and method != "lu" else "lu"
+        self._split(quadratic)
         if fixed.size:
-            q_free = quadratic[self.free]
-            self.q_ff = q_free[:, self.free].tocsc()
-            self.q_fa = q_free[:, fixed].tocsc()
             self.g_f = rows[:, self.free].tocsr()
             self.g_a = rows[:, fixed].tocsr()
         else:
-            # Nothing to eliminate (the sliding border): no fancy-indexing copies.
-            self.q_ff = quadratic.tocsc()
-            self.q_fa = sp.csc_matrix((size, 0), dtype=quadratic.dtype)
             self.g_f = rows.tocsr()
             self.g_a = sp.csr_matrix((self.row_count, 0), dtype=rows.dtype)
         if self.row_count:
@@ -383,52 +457,35 @@ class _EliminatedKKT:
                     "only vertices (or coordinates) fixed by other constraints"
                 )
             # Canonical (sorted, no duplicates): the pattern key and _kkt_matrix rely on it.
-            self.q_ff.sum_duplicates()
             self.g_f.sum_duplicates()
-            self._key = _pattern_key(self.q_ff, self.g_f)
-            known = _cached_ordering(self._key)
-            # Indefinite: threshold pivoting (a diagonal pivot is kept while it is at least
-            # 1 % of its column's largest entry) with COLAMD. On a 3,000-unknown border
-            # sliding problem this fills 2.4 times less and factorises 6 times faster than
-            # minimum degree on A^T + A with full partial pivoting.
-            options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01}
-            if known is not None:
-                # The ordering of an earlier system with this pattern: assemble the
-                # symmetrically permuted matrix and factorise it in its natural order
-                # (COLAMD itself is a quarter of the factorisation time).
-                self._order = known[0]
-                options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01}
-            system = _kkt_matrix(self.q_ff, self.g_f, None if known is None else known[1])
+        self.factor: _QuasiDefiniteLDL | _SuperLUKKT = (
+            _QuasiDefiniteLDL(self.q_ff, self.g_f) if self.method == "ldl"
+            else _SuperLUKKT(self.q_ff, self.g_f)
+        )
+
+    @property
+    def _order(self) -> NDArray[np.intp] | None:
+        """The reused KKT ordering of the SuperLU path (None if none, or LDL^T)."""
+        return getattr(self.factor, "_order", None)
+
+    def refactor(self, quadratic: sp.csr_matrix) -> None:
+        """A new Q with the same fixed unknowns and rows; numeric only when possible."""
+        self._split(quadratic)
+        if self.method == "ldl":
+            self.factor.refactor(self.q_ff)
         else:
-            system = self.q_ff
-            options = {
-                "permc_spec": "MMD_AT_PLUS_A",
-                "diag_pivot_thresh": 0.0,
-                "options": {"SymmetricMode": True},
-            }
-        # The matrix as factorised: permuted by self._order when that is set.
-        self.system = system
-        self.system_norm = float(abs(system).sum(axis=1).max()) if system.nnz else 1.0
-        try:
-            self.factor = spla.splu(system, **options)
-        except RuntimeError as error:
-            raise ValueError(
-                f"the constrained system is singular ({error}): check that the constraints "
-                "are independent and pin a similarity"
-            ) from None
-        if self.row_count and self._order is None:
-            _remember_ordering(self._key, self.factor.perm_c)
-        # A nearly zero pivot shows as a huge solution for a generic right-hand side: one
-        # solve, where reading the pivots (U's diagonal) would copy all of U (1.5 ms of a
-        # 10 ms factorisation at 1 MP).
-        if system.shape[0] and _condition_probe(self.factor, system) > (
-            CONDITION_LIMIT / self.system_norm
-        ):
-            raise ValueError(
-                "the constrained system is singular (a vanishing pivot): check that the "
-                "constraints are independent (e.g. not more points in one face than it has "
-                "vertices) and pin a similarity on every connected part of the mesh"
-            )
+            self.factor = _SuperLUKKT(self.q_ff, self.g_f)
+
+    def _split(self, quadratic: sp.csr_matrix) -> None:
+        if self.fixed.size:
+            q_free = quadratic[self.free]
+            self.q_ff = q_free[:, self.free].tocsc()
+            self.q_fa = q_free[:, self.fixed].tocsc()
+        else:
+            # Nothing to eliminate (the sliding border): no fancy-indexing copies.
+            self.q_ff = quadratic.tocsc()
+            self.q_fa = sp.csc_matrix((self.size, 0), dtype=quadratic.dtype)
+        self.q_ff.sum_duplicates()
 
     def solve(self, values: NDArray) -> NDArray:
         """values: (fixed count + row count,) or (..., columns); returns x (size, ...)."""
@@ -454,28 +511,76 @@ class _EliminatedKKT:
         return self.solve(np.eye(count, dtype=dtype))
 
     def _factor_solve(self, rhs: NDArray) -> NDArray:
+        rhs = np.asarray(rhs)
+        if rhs.size == 0:
+            return rhs.astype(np.result_type(rhs, self.q_ff.dtype))
+        if np.iscomplexobj(rhs) and self.method == "ldl":
+            return self.factor.solve(rhs.real) + 1j * self.factor.solve(rhs.imag)
+        return self.factor.solve(rhs)
+
+
+class _SuperLUKKT:
+    """SuperLU of ``Q`` (symmetric mode) or of ``[[Q, G^H], [G, 0]]`` (threshold pivoting),
+    with the KKT ordering of an earlier system of the same pattern reused."""
+
+    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix):
+        self._order: NDArray[np.intp] | None = None  # a reused symmetric ordering
+        row_count = g_f.shape[0]
+        if row_count:
+            key = _pattern_key(q_ff, g_f)
+            known = _cached_ordering(key)
+            # Indefinite: threshold pivoting (a diagonal pivot is kept while it is at least
+            # 1 % of its column's largest entry) with COLAMD. On a 3,000-unknown border
+            # sliding problem this fills 2.4 times less and factorises 6 times faster than
+            # minimum degree on A^T + A with full partial pivoting.
+            options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01}
+            if known is not None:
+                # The ordering of an earlier system with this pattern: assemble the
+                # symmetrically permuted matrix and factorise it in its natural order
+                # (COLAMD itself is a quarter of the factorisation time).
+                self._order = known[0]
+                options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01}
+            system = _kkt_matrix(q_ff, g_f, None if known is None else known[1])
+        else:
+            system = q_ff
+            options = {
+                "permc_spec": "MMD_AT_PLUS_A",
+                "diag_pivot_thresh": 0.0,
+                "options": {"SymmetricMode": True},
+            }
+        # The matrix as factorised: permuted by self._order when that is set.
+        self.system = system
+        self.system_norm = float(abs(system).sum(axis=1).max()) if system.nnz else 1.0
+        try:
+            self.lu = spla.splu(system, **options)
+        except RuntimeError as error:
+            raise ValueError(
+                f"the constrained system is singular ({error}): check that the constraints "
+                "are independent and pin a similarity"
+            ) from None
+        if row_count and self._order is None:
+            _remember_ordering(key, self.lu.perm_c)
+        # A nearly zero pivot shows as a huge solution for a generic right-hand side: one
+        # solve, where reading the pivots (U's diagonal) would copy all of U (1.5 ms of a
+        # 10 ms factorisation at 1 MP).
+        if system.shape[0] and _condition_probe(self.lu.solve, system.shape[0],
+                                                system.dtype) > (
+            CONDITION_LIMIT / self.system_norm
+        ):
+            raise _vanishing_pivot()
+
+    def solve(self, rhs: NDArray) -> NDArray:
         dtype = np.result_type(self.system.dtype, rhs.dtype)
         rhs = np.asarray(rhs, dtype=dtype)
-        if rhs.size == 0:
-            return rhs.copy()
         order = self._order
         if order is not None:
             rhs = rhs[order]  # the factorised system's unknown order
         if np.iscomplexobj(rhs) and not np.iscomplexobj(self.system.dtype.type(0)):
-            solved = self.factor.solve(np.ascontiguousarray(rhs.real)) + (
-                1j * self.factor.solve(np.ascontiguousarray(rhs.imag)))
+            solved = self.lu.solve(np.ascontiguousarray(rhs.real)) + (
+                1j * self.lu.solve(np.ascontiguousarray(rhs.imag)))
         else:
-            solved = self.factor.solve(rhs)
-        residual = self.system @ solved - rhs
-        scale = self.system_norm * np.abs(solved).max(initial=0.0) + np.abs(rhs).max(
-            initial=0.0)
-        if not np.all(np.isfinite(solved)) or np.abs(residual).max() > RESIDUAL_TOLERANCE * max(
-            scale, np.finfo(float).tiny
-        ):
-            raise ValueError(
-                "the constrained system is singular or too ill-conditioned: check that the "
-                "constraints are independent and pin a similarity"
-            )
+            solved = self.lu.solve(rhs)
+        _check_residual(self.system @ solved - rhs, solved, rhs, self.system_norm)
         if order is None:
             return solved
         y = np.empty_like(solved)
@@ -483,14 +588,171 @@ class _EliminatedKKT:
         return y
 
 
-def _condition_probe(factor: spla.SuperLU, system: sp.csc_matrix) -> float:
+class _QuasiDefiniteLDL:
+    """LDL^T (qdldl) of ``[[Q + rho G^T G, G^T], [G, -delta I]]`` for the real KKT system
+    ``[[Q, G^T], [G, 0]] [x; mu] = [b; g]``, solved with iterative refinement.
+
+    ``Q`` is symmetric PSD, positive definite on the null space of ``G`` when the
+    constraints pin the map, so ``H = Q + rho G^T G`` is positive definite and the
+    regularised matrix quasi-definite: LDL^T exists for AMD's ordering, with V positive
+    and L negative pivots (Sylvester's law of inertia). ``[x; mu]`` also solves
+    ``[[H, G^T], [G, 0]] [x; mu] = [b + rho G^T g; g]``, the system refined against.
+    """
+
+    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix):
+        n, rows = q_ff.shape[0], g_f.shape[0]
+        self._g = g_f
+        self._g_t = g_f.T.tocsr()
+        self._gram = (self._g_t @ g_f).tocsc() if rows else None
+        self._pattern: tuple[NDArray, NDArray] | None = None
+        self._ldl: qdldl.Solver | None = None
+        self._n = n
+        self.refactor(q_ff)
+
+    def refactor(self, q_ff: sp.csc_matrix) -> None:
+        """Factorise for a new Q; numeric only if the pattern matches the last one."""
+        n, rows = self._n, self._g.shape[0]
+        q_norm = float(abs(q_ff).sum(axis=1).max()) if q_ff.nnz else 1.0
+        g_norm = float(abs(self._g).sum(axis=1).max()) if rows else 0.0
+        self._rho = q_norm / g_norm**2 if rows else 0.0
+        h = (q_ff + self._rho * self._gram).tocsc() if rows else q_ff
+        delta = LDL_REGULARISATION * q_norm
+        upper = _upper_kkt(h, self._g_t, delta)
+        pattern = (upper.indptr, upper.indices)
+        try:
+            if self._ldl is not None and _same_pattern(pattern, self._pattern):
+                self._ldl.update(upper, upper=True)
+            else:
+                self._ldl = qdldl.Solver(upper, upper=True)
+        except RuntimeError as error:
+            self._ldl = None  # qdldl's state after a failed factorisation is unusable
+            raise ValueError(
+                f"the constrained system is singular ({error}): check that the constraints "
+                "are independent and pin a similarity"
+            ) from None
+        self._pattern = pattern
+        self._h = h.tocsr()
+        h_norm = float(abs(h).sum(axis=1).max()) if h.nnz else 1.0
+        g_t_norm = float(abs(self._g_t).sum(axis=1).max()) if rows else 0.0
+        self.system_norm = max(h_norm + g_t_norm, g_norm)  # of [[H, G^T], [G, 0]]
+        # Inertia: V positive and L negative pivots, else H is not positive definite
+        # (the constraints do not pin the map) and the regularised system proves nothing.
+        pivots = self._ldl.factors()[1]
+        positive = int(np.count_nonzero(pivots > 0))
+        if positive != n or pivots.size - positive != rows:
+            raise ValueError(
+                f"the constrained system is singular (its LDL^T has {positive} positive "
+                f"pivots, not {n}): check that the constraints are independent and pin a "
+                "similarity on every connected part of the mesh"
+            )
+        if _condition_probe(self.solve, n + rows, np.float64) > (
+            CONDITION_LIMIT / self.system_norm
+        ):
+            raise _vanishing_pivot()
+
+    def solve(self, rhs: NDArray) -> NDArray:
+        """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k)."""
+        rhs = np.asarray(rhs, dtype=np.float64)
+        if rhs.ndim == 2:  # the columns one by one (qdldl solves vectors)
+            return np.stack([self.solve(column) for column in rhs.T], axis=1)
+        n = self._n
+        b = rhs.copy()
+        if self._g.shape[0]:
+            b[:n] += self._rho * (self._g_t @ rhs[n:])
+        scale_b = float(np.abs(b).max(initial=0.0))
+        solution = self._ldl.solve(b)
+        best, best_norm = solution, math.inf
+        for _ in range(REFINEMENT_STEPS):
+            residual = b - self._augmented_product(solution)
+            norm = float(np.abs(residual).max())
+            if not math.isfinite(norm) or norm >= best_norm:
+                break  # refinement stalls: keep the best iterate, the check below judges
+            best, best_norm = solution, norm
+            if norm <= 4 * np.finfo(float).eps * (
+                self.system_norm * float(np.abs(solution[:n]).max(initial=0.0)) + scale_b
+            ):
+                break
+            solution = solution + self._ldl.solve(residual)
+        # The residual relative to the unknowns x, not the multipliers: dependent rows leave
+        # the regularised system solvable, with multipliers growing like 1 / delta, while
+        # the rows' residual stays of the order of the right-hand side.
+        _check_residual(b - self._augmented_product(best), best[:n], b, self.system_norm)
+        return best
+
+    def _augmented_product(self, solution: NDArray) -> NDArray:
+        n = self._n
+        x, mu = solution[:n], solution[n:]
+        top = self._h @ x
+        if self._g.shape[0]:
+            top += self._g_t @ mu
+            return np.concatenate([top, self._g @ x])
+        return top
+
+
+def _upper_kkt(h: sp.csc_matrix, g_t: sp.csr_matrix, delta: float) -> sp.csc_matrix:
+    """Upper triangle of ``[[H, G^T], [G, -delta I]]`` in CSC, diagonal always stored.
+
+    One COO assembly; the blocks are disjoint, and the conversions keep explicit zeros, so
+    the pattern depends on the patterns of H and G only (a numeric refactorisation needs
+    the same pattern).
+    """
+    n = h.shape[0]
+    rows = g_t.shape[1]
+    hc = h.tocoo()
+    keep = hc.row <= hc.col
+    gc = g_t.tocoo()
+    diagonal = np.arange(n + rows)
+    row = np.concatenate([hc.row[keep], gc.row, diagonal])
+    col = np.concatenate([hc.col[keep], gc.col + n, diagonal])
+    # Zeros added on H's diagonal so that no column is empty (qdldl needs the diagonal).
+    data = np.concatenate([hc.data[keep], gc.data, np.zeros(n), np.full(rows, -delta)])
+    return sp.csc_matrix((data, (row, col)), shape=(n + rows, n + rows))
+
+
+def _same_pattern(
+    pattern: tuple[NDArray, NDArray], known: tuple[NDArray, NDArray] | None
+) -> bool:
+    return known is not None and all(
+        a.shape == b.shape and np.array_equal(a, b) for a, b in zip(pattern, known, strict=True)
+    )
+
+
+def _vanishing_pivot() -> ValueError:
+    return ValueError(
+        "the constrained system is singular (a vanishing pivot): check that the "
+        "constraints are independent (e.g. not more points in one face than it has "
+        "vertices) and pin a similarity on every connected part of the mesh"
+    )
+
+
+def _check_residual(
+    residual: NDArray, solved: NDArray, rhs: NDArray, system_norm: float
+) -> None:
+    """ValueError unless the solve is finite with a relative residual under tolerance."""
+    scale = system_norm * np.abs(solved).max(initial=0.0) + np.abs(rhs).max(initial=0.0)
+    if not np.all(np.isfinite(solved)) or np.abs(residual).max(initial=0.0) > (
+        RESIDUAL_TOLERANCE * max(scale, np.finfo(float).tiny)
+    ):
+        raise ValueError(
+            "the constrained system is singular or too ill-conditioned: check that the "
+            "constraints are independent and pin a similarity"
+        )
+
+
+def _condition_probe(solve, size: int, dtype: np.dtype) -> float:
     """``|x| / |b|`` (max norms) for ``system x = b``, ``b`` fixed and generic; inf if not
     finite. Times the norm of ``system``, a lower bound of its condition number."""
-    probe = np.random.default_rng(20261215).uniform(0.5, 1.5, system.shape[0])
+    probe = np.random.default_rng(20261215).uniform(0.5, 1.5, size)
     probe[1::2] *= -1.0
-    solution = factor.solve(probe.astype(system.dtype))
+    solution = solve(probe.astype(dtype))
     growth = float(np.abs(solution).max() / np.abs(probe).max())
     return growth if math.isfinite(growth) else math.inf
+
+
+def _real_form(matrix: sp.csr_matrix) -> sp.csr_matrix:
+    """``[[A, -B], [B, A]]`` for ``matrix = A + iB``: (2V, 2V) real symmetric."""
+    a, b = matrix.real, matrix.imag
+    return sp.bmat([[a, -b], [b, a]], format="csr")
 
 
 def _kkt_matrix(

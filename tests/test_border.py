@@ -186,14 +186,15 @@ def test_reused_ordering_gives_the_same_solution(monkeypatch):
     monkeypatch.setattr(solve_module, "_ORDERINGS", type(solve_module._ORDERINGS)())
     mesh = regular_mesh("hexagon", WIDTH, HEIGHT, 9.0)
     constraints = sliding_border(mesh, *TARGET)
+    # The SuperLU path's ordering cache (real problems default to LDL^T, test_solve.py).
     first = ConformalSolver(conformal_energy_matrix(mesh, "mean_value", weights_for(mesh)),
-                            constraints)
+                            constraints, method="lu")
     assert first._core._order is None and len(solve_module._ORDERINGS) == 1
     matrix = conformal_energy_matrix(mesh, "mean_value", weights_for(mesh, seed=7))
-    reused = ConformalSolver(matrix, constraints)
+    reused = ConformalSolver(matrix, constraints, method="lu")
     assert reused._core._order is not None  # other values, same pattern
     monkeypatch.setattr(solve_module, "_ORDERINGS", type(solve_module._ORDERINGS)())
-    fresh = ConformalSolver(matrix, constraints)
+    fresh = ConformalSolver(matrix, constraints, method="lu")
     assert fresh._core._order is None
     expected = fresh.solve()
     np.testing.assert_allclose(reused.solve(), expected, rtol=0,

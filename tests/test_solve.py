@@ -384,3 +384,168 @@ def test_inputs_are_not_mutated_and_fixed_boundary_is_met():
     assert relative_error(w[mesh.boundary], targets) < 1e-12
     with pytest.raises(ValueError):
         constraints.targets[0] = 0  # read-only
+
+
+# ------------------------------------------------ LDL^T (qdldl) against SuperLU
+
+
+def random_weights(mesh, seed: int) -> np.ndarray:
+    """Face weights spread over two decades, as importance maps give them."""
+    return 10.0 ** np.random.default_rng(seed).uniform(-2, 0, mesh.faces.shape[0])
+
+
+def real_problems(kind: str):
+    """Real-form constraint sets of every kind the LDL^T path takes."""
+    from retarget.constraints import sliding_border
+
+    mesh = mesh_of(kind)
+    points = interior_points(mesh, 3, seed=20)
+    # Interior vertices (the sliding constraints hold the boundary ones).
+    vertex_ids = np.argsort(np.abs(mesh.vertices - (mesh.width + 1j * mesh.height) / 2))[[0, 5]]
+    in_face = point_constraints(mesh, points, drag_targets(points, 21), FAMILY)
+    at_vertices = vertex_constraints(mesh, vertex_ids, drag_targets(mesh.vertices[vertex_ids], 22))
+    sliding = sliding_boundary(mesh, 0.6 * mesh.width, mesh.height)
+    return mesh, {
+        "sliding vertices": sliding,  # coordinates only: Q_ff positive definite, no rows
+        "sliding border": sliding_border(mesh, 0.6 * mesh.width, 1.2 * mesh.height, FAMILY),
+        "border and points": combine_constraints(
+            sliding_border(mesh, 0.6 * mesh.width, mesh.height, FAMILY), in_face),
+        "vertices and points": combine_constraints(sliding, at_vertices, in_face),
+    }
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_ldl_gives_the_superlu_solution(kind):
+    mesh, problems = real_problems(kind)
+    for seed in (30, 31):
+        matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, seed))
+        for name, constraints in problems.items():
+            ldl = ConformalSolver(matrix, constraints)
+            lu = ConformalSolver(matrix, constraints, method="lu")
+            assert (ldl.method, lu.method) == ("ldl", "lu"), name
+            expected = lu.solve()
+            assert relative_error(ldl.solve(), expected) < 1e-9, name
+            if constraints.row_axes.size:  # the border rows hold exactly
+                axis_values = np.where(
+                    constraints.row_axes == 0,
+                    (constraints.row_operator @ ldl.solve().real),
+                    (constraints.row_operator @ ldl.solve().imag),
+                )
+                assert np.abs(axis_values - constraints.row_values).max() < 1e-9, name
+            assert ldl.constrained_energy() == pytest.approx(lu.constrained_energy(), rel=1e-9)
+
+
+def test_refactor_with_new_weights_equals_a_fresh_factorisation():
+    mesh, problems = real_problems("hexagon")
+    first = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 40))
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 41))
+    for name, constraints in problems.items():
+        for method in ("ldl", "lu"):
+            solver = ConformalSolver(first, constraints, method=method)
+            before = solver.solve()
+            solver.refactor(second)
+            fresh = ConformalSolver(second, constraints, method=method).solve()
+            assert relative_error(solver.solve(), fresh) < 1e-12, (name, method)
+            assert relative_error(before, fresh) > 1e-3  # the weights did change the map
+            assert solver.constrained_energy() == pytest.approx(energy(mesh, FAMILY, fresh,
+                                                                       random_weights(mesh, 41)))
+    # Complex problems refactorise too (SuperLU afresh), and so does a changed pattern.
+    points = interior_points(mesh, 4, seed=42)
+    constraints = point_constraints(mesh, points, drag_targets(points, 43), FAMILY)
+    solver = ConformalSolver(first, constraints)
+    solver.refactor(second)
+    assert relative_error(solver.solve(), ConformalSolver(second, constraints).solve()) < 1e-12
+    sliding = problems["sliding border"]
+    solver = ConformalSolver(first, sliding)
+    pruned = first.tolil()
+    pruned[0, 1] = pruned[1, 0] = 0.0  # other pattern: a fresh symbolic factorisation
+    pruned = pruned.tocsr()
+    pruned.eliminate_zeros()
+    solver.refactor(pruned)
+    assert relative_error(solver.solve(), ConformalSolver(pruned, sliding, method="lu").solve()
+                          ) < 1e-9
+
+
+def singular_real_problems():
+    """Real problems that pass the similarity rank test yet have a singular KKT system."""
+    from retarget.constraints import sliding_border
+
+    mesh = regular_mesh("hexagon", 60.0, 40.0, 10.0)
+    count = mesh.vertices.size
+    border = sliding_border(mesh, 40.0, 40.0, FAMILY)
+    # Seven rows on the x of one inner hexagon's six vertices: dependent.
+    face = np.argmin(np.abs(mesh.vertices[mesh.faces].mean(axis=1) - (30 + 20j)))
+    corners = mesh.vertices[mesh.faces[face]]
+    centre = corners.mean()
+    seven = centre + 0.5 * (corners.mean() - centre) + 0.4 * (corners - centre)
+    seven = np.concatenate([seven, [centre]])
+    located = point_constraints(mesh, seven, seven, FAMILY)
+    dependent = combine_constraints(border, Constraints(
+        operator=border.operator, targets=border.targets, points=border.points,
+        coordinate_vertices=border.coordinate_vertices[:0],
+        coordinate_axes=border.coordinate_axes[:0],
+        coordinate_values=border.coordinate_values[:0],
+        coordinate_points=border.coordinate_points[:0],
+        row_operator=located.operator.real, row_axes=np.zeros(7, np.intp),
+        row_values=seven.real * 40.0 / 60.0, row_points=seven,
+    ))
+    matrix = conformal_energy_matrix(mesh, FAMILY)
+    # Two copies of the mesh, constraints on the first only: the second is not pinned.
+    import scipy.sparse as sp
+
+    doubled = sp.block_diag([matrix, matrix], format="csr")
+    sliding = sliding_boundary(mesh, 40.0, 40.0)
+    unpinned = Constraints(
+        operator=sp.csr_matrix((0, 2 * count), dtype=complex), targets=sliding.targets,
+        points=sliding.points, coordinate_vertices=sliding.coordinate_vertices,
+        coordinate_axes=sliding.coordinate_axes, coordinate_values=sliding.coordinate_values,
+        coordinate_points=sliding.coordinate_points,
+    )
+    second_border = sp.hstack([sp.csr_matrix((border.row_axes.size, count)),
+                               border.row_operator], format="csr")
+    unpinned_rows = Constraints(
+        operator=sp.csr_matrix((0, 2 * count), dtype=complex), targets=border.targets,
+        points=border.points, coordinate_vertices=border.coordinate_vertices,
+        coordinate_axes=border.coordinate_axes, coordinate_values=border.coordinate_values,
+        coordinate_points=border.coordinate_points, row_operator=sp.hstack(
+            [border.row_operator, sp.csr_matrix((border.row_axes.size, count))], format="csr"),
+        row_axes=border.row_axes, row_values=border.row_values, row_points=border.row_points,
+    )
+    assert second_border.shape == unpinned_rows.row_operator.shape
+    return {
+        "dependent rows": (matrix, dependent),
+        "unpinned part, coordinates": (doubled, unpinned),
+        "unpinned part, rows": (doubled, unpinned_rows),
+    }
+
+
+@pytest.mark.parametrize("name", ["dependent rows", "unpinned part, coordinates",
+                                  "unpinned part, rows"])
+def test_ldl_reports_the_singular_systems_superlu_reports(name):
+    matrix, constraints = singular_real_problems()[name]
+    for method in ("lu", "ldl"):
+        with pytest.raises(ValueError, match="singular"):
+            ConformalSolver(matrix, constraints, method=method)
+    # Their regular neighbours solve: the singularity is the constraints', not the path's.
+    if name == "dependent rows":
+        fewer = Constraints(
+            operator=constraints.operator, targets=constraints.targets,
+            points=constraints.points, coordinate_vertices=constraints.coordinate_vertices,
+            coordinate_axes=constraints.coordinate_axes,
+            coordinate_values=constraints.coordinate_values,
+            coordinate_points=constraints.coordinate_points,
+            row_operator=constraints.row_operator[:-2], row_axes=constraints.row_axes[:-2],
+            row_values=constraints.row_values[:-2], row_points=constraints.row_points[:-2],
+        )
+        w = ConformalSolver(matrix, fewer).solve()
+        assert relative_error(w, ConformalSolver(matrix, fewer, method="lu").solve()) < 1e-9
+
+
+def test_method_is_checked():
+    mesh = mesh_of("square")
+    matrix = conformal_energy_matrix(mesh, FAMILY)
+    points = interior_points(mesh, 2, seed=50)
+    with pytest.raises(ValueError, match="method"):
+        ConformalSolver(matrix, sliding_boundary(mesh, 30.0, 40.0), method="cholesky")
+    with pytest.raises(ValueError, match="method 'ldl'"):
+        ConformalSolver(matrix, point_constraints(mesh, points, points, FAMILY), method="ldl")
