@@ -286,6 +286,14 @@ def retarget(
 FOLDOVER_ROUNDS = 8
 #: Factor on the weight of a folded face and its neighbours each round.
 FOLDOVER_STIFFENING = 4.0
+#: Faces squeezed under this fraction of the plain stretch's area are about to fold.
+FOLDOVER_NEAR_AREA = 0.25
+#: Most a face about to fold is stiffened by in one round (by ``NEAR_AREA / area ratio``).
+FOLDOVER_NEAR_STIFFENING = 4.0
+#: Half width, in cell edges, of the band across the squeeze through each fold.
+FOLDOVER_BAND = 3.0
+#: Factor on the weight of the band's faces lighter than the band's median, each round.
+FOLDOVER_BAND_STIFFENING = 1.5
 #: Largest weight local stiffening may reach, relative to the largest original weight.
 FOLDOVER_MAX_WEIGHT = 16.0
 #: Exponents t of the fallback blend ``w^(1 - t) * mean(w)^t`` towards uniform weights.
@@ -308,16 +316,32 @@ def _solve_without_foldovers(
     face covers from the nearest covered pixel, so a fold whose deformed bounding box
     misses the target rectangle ``(0, W') x (0, H')`` is harmless and left alone.
 
-    1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds: multiply the weight of
-       every relevant folded face and of the faces sharing a vertex with it by
-       :data:`FOLDOVER_STIFFENING`, up to :data:`FOLDOVER_MAX_WEIGHT` times the largest
-       original weight (above the importance of any face: where unimportant cells cannot
-       absorb a squeeze, important ones must share it). Weights only grow, so a fold
-       cured in one round does not come back when the squeeze moves elsewhere.
+    1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds, up to
+       :data:`FOLDOVER_MAX_WEIGHT` times the largest original weight (above the
+       importance of any face: where unimportant cells cannot absorb a squeeze, important
+       ones must share it). Each round multiplies the weight of
+
+       - every relevant folded face and the faces sharing a vertex with it by
+         :data:`FOLDOVER_STIFFENING`;
+       - every face squeezed to less than :data:`FOLDOVER_NEAR_AREA` of the area the
+         plain stretch gives it by ``FOLDOVER_NEAR_AREA / ratio``, at most
+         :data:`FOLDOVER_NEAR_STIFFENING` (those fold next when the squeeze moves on);
+       - the faces lighter than the median within :data:`FOLDOVER_BAND` cell edges of a
+         fold across the main squeeze (the row of a fold when the width shrinks most) by
+         :data:`FOLDOVER_BAND_STIFFENING`. The squeeze of a row can only go to the
+         row's cells: stiffening a fold's neighbours alone hands it to the next light
+         cell of the row, which folds in the next round (4:3 -> 9:16 at 1 MP took 9
+         rounds that way, 2 with the band; the photos' importance-weighted distortion in
+         ``bench/quality.py`` did not grow).
+
+       Weights only grow, so a fold cured in one round does not come back when the
+       squeeze moves elsewhere.
     2. If folds remain, blend the (stiffened) weights geometrically towards their mean,
        ``w^(1 - t) mean^t`` for t in :data:`FOLDOVER_BLENDS`, stopping at the first
        fold-free solution; at t = 1 the weights are uniform (up to the inside fractions)
        and the map is close to the plain stretch.
+
+    Every round keeps the sparsity pattern, so the solver refactorises numerically only.
 
     Returns
     -------
@@ -330,8 +354,13 @@ def _solve_without_foldovers(
     ceiling = FOLDOVER_MAX_WEIGHT * float(weights.max())
     weights = weights.copy()
     rounds = 0
-
     solver: ConformalSolver | None = None
+    # Area of each face under the plain stretch, and the coordinate across the squeeze.
+    stretch = (target_width / grid.width) * (target_height / grid.height)
+    plain_area = stretch * signed_area(grid.vertices[faces])
+    centres = grid.vertices[faces].mean(axis=1)
+    across = centres.imag if target_width / grid.width < target_height / grid.height else (
+        centres.real)
 
     def attempt(trial: NDArray[np.float64]):
         # New weights keep the energy's sparsity pattern: after the first round the
@@ -347,10 +376,19 @@ def _solve_without_foldovers(
 
     deformed, matrix, folded = attempt(weights)
     while folded.any() and rounds < FOLDOVER_ROUNDS:
+        factor = np.ones(faces.shape[0])
+        band = _near_any(across, across[folded], FOLDOVER_BAND * grid.edge)
+        light = band & (weights < np.median(weights[band]))
+        factor[light] = FOLDOVER_BAND_STIFFENING
+        ratio = signed_area(deformed[faces]) / plain_area
+        near = ratio < FOLDOVER_NEAR_AREA
+        factor[near] = np.maximum(factor[near], np.minimum(
+            FOLDOVER_NEAR_AREA / np.maximum(ratio[near], 1e-12), FOLDOVER_NEAR_STIFFENING))
         touched = np.zeros(count, dtype=bool)
         touched[faces[folded].ravel()] = True
         around = touched[faces].any(axis=1)
-        weights[around] = np.minimum(weights[around] * FOLDOVER_STIFFENING, ceiling)
+        factor[around] = np.maximum(factor[around], FOLDOVER_STIFFENING)
+        weights = np.minimum(weights * factor, np.maximum(ceiling, weights))
         deformed, matrix, folded = attempt(weights)
         rounds += 1
     if not folded.any():
@@ -364,6 +402,17 @@ def _solve_without_foldovers(
         if not folded.any():
             break
     return deformed, weights, matrix, rounds
+
+
+def _near_any(
+    values: NDArray[np.float64], anchors: NDArray[np.float64], distance: float
+) -> NDArray[np.bool_]:
+    """Which values lie within ``distance`` of some anchor: (N,) bool."""
+    anchors = np.sort(anchors)
+    index = np.searchsorted(anchors, values)
+    below = anchors[np.maximum(index - 1, 0)]
+    above = anchors[np.minimum(index, anchors.size - 1)]
+    return np.minimum(np.abs(values - below), np.abs(values - above)) <= distance
 
 
 def _relevant_folds(

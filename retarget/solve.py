@@ -601,26 +601,45 @@ class _QuasiDefiniteLDL:
 
     def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix):
         n, rows = q_ff.shape[0], g_f.shape[0]
+        self._n = n
         self._g = g_f
         self._g_t = g_f.T.tocsr()
-        self._gram = (self._g_t @ g_f).tocsc() if rows else None
-        self._pattern: tuple[NDArray, NDArray] | None = None
+        gram = (self._g_t @ g_f).tocsc() if rows else sp.csc_matrix((n, n))
+        self._gram = gram
+        self._gram_norm = _row_sum_norm(gram)
+        self._g_norm = _row_sum_norm(g_f)
+        self._g_t_norm = _row_sum_norm(self._g_t)
+        self._q_pattern: tuple[NDArray, NDArray] | None = None
         self._ldl: qdldl.Solver | None = None
-        self._n = n
         self.refactor(q_ff)
 
     def refactor(self, q_ff: sp.csc_matrix) -> None:
-        """Factorise for a new Q; numeric only if the pattern matches the last one."""
+        """Factorise for a new Q; numeric only if its pattern matches the last one."""
         n, rows = self._n, self._g.shape[0]
-        q_norm = float(abs(q_ff).sum(axis=1).max()) if q_ff.nnz else 1.0
-        g_norm = float(abs(self._g).sum(axis=1).max()) if rows else 0.0
-        self._rho = q_norm / g_norm**2 if rows else 0.0
-        h = (q_ff + self._rho * self._gram).tocsc() if rows else q_ff
+        self._q = q_ff
+        q_norm = _row_sum_norm(q_ff) or 1.0
+        self._rho = q_norm / self._g_norm**2 if rows else 0.0
         delta = LDL_REGULARISATION * q_norm
-        upper = _upper_kkt(h, self._g_t, delta)
-        pattern = (upper.indptr, upper.indices)
+        pattern = (q_ff.indptr, q_ff.indices)
+        numeric = self._ldl is not None and _same_pattern(pattern, self._q_pattern)
+        if not numeric:
+            self._assemble_pattern(q_ff)
+        # Values of the upper triangle in the COO order of _assemble_pattern, summed into
+        # the CSC slots: the pattern never depends on the values (explicit zeros stay).
+        values = np.concatenate([
+            q_ff.data[self._q_upper],
+            self._rho * self._gram.data[self._gram_upper],
+            self._g_t_data,
+            np.zeros(n),
+            np.full(rows, -delta),
+        ])
+        upper = sp.csc_matrix(
+            (np.bincount(self._slot, weights=values, minlength=self._indices.size),
+             self._indices, self._indptr),
+            shape=(n + rows, n + rows),
+        )
         try:
-            if self._ldl is not None and _same_pattern(pattern, self._pattern):
+            if numeric:
                 self._ldl.update(upper, upper=True)
             else:
                 self._ldl = qdldl.Solver(upper, upper=True)
@@ -630,11 +649,10 @@ class _QuasiDefiniteLDL:
                 f"the constrained system is singular ({error}): check that the constraints "
                 "are independent and pin a similarity"
             ) from None
-        self._pattern = pattern
-        self._h = h.tocsr()
-        h_norm = float(abs(h).sum(axis=1).max()) if h.nnz else 1.0
-        g_t_norm = float(abs(self._g_t).sum(axis=1).max()) if rows else 0.0
-        self.system_norm = max(h_norm + g_t_norm, g_norm)  # of [[H, G^T], [G, 0]]
+        self._q_pattern = pattern
+        # A bound of the row-sum norm of [[H, G^T], [G, 0]].
+        h_norm = q_norm + self._rho * self._gram_norm
+        self.system_norm = max(h_norm + self._g_t_norm, self._g_norm)
         # Inertia: V positive and L negative pivots, else H is not positive definite
         # (the constraints do not pin the map) and the regularised system proves nothing.
         pivots = self._ldl.factors()[1]
@@ -649,6 +667,27 @@ class _QuasiDefiniteLDL:
             CONDITION_LIMIT / self.system_norm
         ):
             raise _vanishing_pivot()
+
+    def _assemble_pattern(self, q_ff: sp.csc_matrix) -> None:
+        """The CSC pattern of the upper triangle of ``[[H, G^T], [G, -delta I]]`` and the
+        slot of every contribution (Q, G^T G, G^T, the diagonal) in it. The diagonal is
+        always stored: qdldl needs it."""
+        n, rows = self._n, self._g.shape[0]
+        q_row, q_col = _csc_coordinates(q_ff)
+        self._q_upper = np.flatnonzero(q_row <= q_col)
+        gram_row, gram_col = _csc_coordinates(self._gram)
+        self._gram_upper = np.flatnonzero(gram_row <= gram_col)
+        g_t = self._g_t.tocoo()
+        self._g_t_data = g_t.data
+        diagonal = np.arange(n + rows)
+        row = np.concatenate([q_row[self._q_upper], gram_row[self._gram_upper], g_t.row,
+                              diagonal])
+        col = np.concatenate([q_col[self._q_upper], gram_col[self._gram_upper], g_t.col + n,
+                              diagonal])
+        size = n + rows
+        keys, self._slot = np.unique(col.astype(np.int64) * size + row, return_inverse=True)
+        self._indices = (keys % size).astype(np.int32)
+        self._indptr = np.searchsorted(keys // size, np.arange(size + 1)).astype(np.int32)
 
     def solve(self, rhs: NDArray) -> NDArray:
         """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k)."""
@@ -680,33 +719,28 @@ class _QuasiDefiniteLDL:
         return best
 
     def _augmented_product(self, solution: NDArray) -> NDArray:
+        """``[[H, G^T], [G, 0]] solution`` with ``H x = Q x + rho G^T (G x)``."""
         n = self._n
         x, mu = solution[:n], solution[n:]
-        top = self._h @ x
+        top = self._q @ x
         if self._g.shape[0]:
-            top += self._g_t @ mu
-            return np.concatenate([top, self._g @ x])
+            gx = self._g @ x
+            top += self._g_t @ (self._rho * gx + mu)
+            return np.concatenate([top, gx])
         return top
 
 
-def _upper_kkt(h: sp.csc_matrix, g_t: sp.csr_matrix, delta: float) -> sp.csc_matrix:
-    """Upper triangle of ``[[H, G^T], [G, -delta I]]`` in CSC, diagonal always stored.
+def _row_sum_norm(matrix: sp.spmatrix) -> float:
+    """Largest absolute row sum (0 for an empty matrix)."""
+    if matrix.nnz == 0:
+        return 0.0
+    return float(abs(matrix).sum(axis=1).max())
 
-    One COO assembly; the blocks are disjoint, and the conversions keep explicit zeros, so
-    the pattern depends on the patterns of H and G only (a numeric refactorisation needs
-    the same pattern).
-    """
-    n = h.shape[0]
-    rows = g_t.shape[1]
-    hc = h.tocoo()
-    keep = hc.row <= hc.col
-    gc = g_t.tocoo()
-    diagonal = np.arange(n + rows)
-    row = np.concatenate([hc.row[keep], gc.row, diagonal])
-    col = np.concatenate([hc.col[keep], gc.col + n, diagonal])
-    # Zeros added on H's diagonal so that no column is empty (qdldl needs the diagonal).
-    data = np.concatenate([hc.data[keep], gc.data, np.zeros(n), np.full(rows, -delta)])
-    return sp.csc_matrix((data, (row, col)), shape=(n + rows, n + rows))
+
+def _csc_coordinates(matrix: sp.csc_matrix) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(row, column) of every stored entry of a CSC matrix, in storage order."""
+    col = np.repeat(np.arange(matrix.shape[1]), np.diff(matrix.indptr))
+    return matrix.indices.astype(np.intp), col
 
 
 def _same_pattern(

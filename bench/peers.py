@@ -1,0 +1,165 @@
+"""retarget against its peers on the same photos and targets, in process and whole-process.
+
+    python bench/peers.py [--runs 3] [--seam-runs 1] [--no-seam] [--no-magick]
+
+Cases: those of bench/pipeline.py (4:3 -> 1:1, 16:9 -> 1:1, 1:1 -> 16:9, 4:3 -> 9:16),
+each on photos of skimage.data resized to about 1 megapixel.
+
+- In process: ``retarget`` (median of ``--runs``) against PyPI ``seam-carving`` 1.1.0
+  (``seam_carving.resize``, backward energy, median of ``--seam-runs``; seconds per image).
+  Target (issue 14): retarget at least 100x faster.
+- Whole process, batch throughput: ``retarget batch --jobs 2`` over the PNG files of a case
+  against ImageMagick ``convert IN -liquid-rescale WxH! OUT`` (liblqr), two processes at a
+  time over the same files; wall time per case, process start, decoding and encoding
+  included. Target: retarget at least 15x faster. Skipped with a message when ImageMagick
+  (with the lqr delegate) is missing: ``apt-get install imagemagick``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+
+import cv2
+import numpy as np
+from pipeline import CASES, PHOTOS, photo, source_size
+
+from retarget.pipeline import retarget, target_size
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+JOBS = 2
+
+
+def median_seconds(function, runs: int) -> float:
+    times = []
+    for _ in range(runs):
+        tic = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - tic)
+    return statistics.median(times)
+
+
+def imagemagick() -> list[str] | None:
+    """The command of an ImageMagick with liquid rescale (liblqr), or None."""
+    candidates = [shutil.which("magick"), *(
+        str(pathlib.Path(folder) / "convert") for folder in os.get_exec_path())]
+    for candidate in candidates:
+        if not candidate or not os.access(candidate, os.X_OK):
+            continue
+        try:
+            version = subprocess.run([candidate, "-version"], capture_output=True, text=True,
+                                     timeout=30)
+            configure = subprocess.run([candidate, "-list", "configure"], capture_output=True,
+                                       text=True, timeout=30)
+        except (OSError, subprocess.SubprocessError):
+            continue
+        delegates = [line for line in configure.stdout.splitlines()
+                     if line.startswith("DELEGATES")]
+        if version.stdout.startswith("Version: ImageMagick") and any(
+                "lqr" in line.split() for line in delegates):
+            return [candidate]
+    return None
+
+
+def in_process(images: dict[str, np.ndarray], aspect: str, runs: int, seam_runs: int,
+               seam: bool) -> tuple[float, float | None]:
+    """Median over photos of retarget's and seam-carving's median seconds per image."""
+    ours, theirs = [], []
+    for image in images.values():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ours.append(median_seconds(lambda image=image: retarget(image, aspect=aspect),
+                                       runs))
+        if seam:
+            import seam_carving
+
+            rows, cols = image.shape[:2]
+            size = target_size(cols, rows, aspect=aspect)
+            theirs.append(median_seconds(
+                lambda image=image, size=size: seam_carving.resize(
+                    image, size, energy_mode="backward", order="width-first"),
+                seam_runs))
+    return statistics.median(ours), (statistics.median(theirs) if theirs else None)
+
+
+def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: str,
+                  magick: list[str] | None) -> tuple[float, float | None]:
+    """Wall seconds of ``retarget batch --jobs 2`` and of ImageMagick, 2 at a time."""
+    inputs = folder / "in"
+    inputs.mkdir()
+    for name, image in images.items():
+        cv2.imwrite(str(inputs / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    command = [sys.executable, "-m", "retarget.cli", "batch", str(inputs), "--out-dir",
+               str(folder / "ours"), "--aspect", aspect, "--jobs", str(JOBS), "--quiet"]
+    tic = time.perf_counter()
+    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL)
+    ours = time.perf_counter() - tic
+    if magick is None:
+        return ours, None
+    (folder / "magick").mkdir()
+
+    def rescale(name: str) -> None:
+        rows, cols = images[name].shape[:2]
+        width, height = target_size(cols, rows, aspect=aspect)
+        subprocess.run([*magick, str(inputs / f"{name}.png"), "-liquid-rescale",
+                        f"{width}x{height}!", str(folder / "magick" / f"{name}.png")],
+                       check=True, stdout=subprocess.DEVNULL)
+
+    tic = time.perf_counter()
+    with ThreadPoolExecutor(JOBS) as pool:
+        list(pool.map(rescale, images))
+    return ours, time.perf_counter() - tic
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3, help="retarget runs per photo")
+    parser.add_argument("--seam-runs", type=int, default=1, help="seam-carving runs per photo")
+    parser.add_argument("--no-seam", action="store_true", help="skip seam-carving")
+    parser.add_argument("--no-magick", action="store_true", help="skip ImageMagick")
+    args = parser.parse_args()
+    seam = not args.no_seam
+    if seam:
+        try:
+            import seam_carving  # noqa: F401
+        except ImportError:
+            print("seam-carving not installed (pip install seam-carving==1.1.0): skipped")
+            seam = False
+    magick = None if args.no_magick else imagemagick()
+    if magick is None and not args.no_magick:
+        print("ImageMagick with liquid rescale not found (apt-get install imagemagick): "
+              "skipped")
+    retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")  # warm caches, JIT, cascades
+    print(f"photos {', '.join(PHOTOS)} at about 1 MP; in process: medians over photos of "
+          f"{args.runs} retarget / {args.seam_runs} seam-carving runs each; whole process: "
+          f"one batch of {len(PHOTOS)} PNG files per case, {JOBS} processes each side")
+    print(f"{'case':<14}{'retarget':>10}{'seam-carving':>14}{'faster':>9}"
+          f"{'batch':>10}{'ImageMagick':>13}{'faster':>9}")
+    with tempfile.TemporaryDirectory() as scratch:
+        for index, (case, ratio, aspect) in enumerate(CASES):
+            width, height = source_size(1.0e6, ratio)
+            images = {name: photo(name, width, height) for name in PHOTOS}
+            ours, theirs = in_process(images, aspect, args.runs, args.seam_runs, seam)
+            folder = pathlib.Path(scratch) / str(index)
+            folder.mkdir()
+            batch, lqr = whole_process(folder, images, aspect, magick)
+            seam_text = (f"{theirs:13.2f}s{theirs / ours:8.0f}x" if theirs is not None
+                         else f"{'-':>14}{'-':>9}")
+            lqr_text = (f"{lqr:12.2f}s{lqr / batch:8.1f}x" if lqr is not None
+                        else f"{'-':>13}{'-':>9}")
+            print(f"{case:<14}{ours * 1e3:8.1f}ms{seam_text}{batch:9.2f}s{lqr_text}",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
