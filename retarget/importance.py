@@ -81,10 +81,12 @@ ANALYSIS_SIDE = 256
 EDGE_SCALE = 100.0
 #: Weight of the least important face relative to the most important one.
 DEFAULT_FLOOR = 0.02
-#: Lowest floor of ``floor="auto"`` (:func:`squeeze_floor`), reached at a squeeze of 1.6.
-MIN_FLOOR = 0.002
+#: Lowest floor of ``floor="auto"`` (:func:`squeeze_floor`), reached at a squeeze of 1.32.
+#: 0.002 kept the scenes of bench/objects.py a little rounder still, but doubled the
+#: fold-over rounds on photos and left the renderer a pixel it could not invert.
+MIN_FLOOR = 0.005
 #: How fast the ``"auto"`` floor falls with the squeeze (measured on bench/objects.py:
-#: exponents 3 and 5 against fixed floors of 0.02, 0.005 and 0.002).
+#: exponents 3 and 5 against fixed floors of 0.02, 0.01, 0.005 and 0.002).
 FLOOR_EXPONENT = 5.0
 #: Exponent on the importance before the floor is applied.
 DEFAULT_GAMMA = 2.0
@@ -376,10 +378,10 @@ def squeeze_floor(scale_x: float, scale_y: float) -> float:
     DEFAULT_FLOOR]``, where ``squeeze = max(sx, sy) / min(sx, sy)`` is how much the two
     axes are scaled against each other. The unimportant cells must absorb the whole
     change of proportions: at 4:3 -> 1:1 a floor of 0.02 leaves them stiff enough that
-    objects give way (disks over brick changed by up to 1.05 in ``bench/objects.py``),
-    at 0.005 they change by 1.01 at most; at 16:9 -> 1:1 the same holds from 0.02 to
-    0.002. A floor below :data:`MIN_FLOOR` shrinks objects (the energy does not
-    penalise uniform scaling) and folds more cells.
+    objects give way (two disks over brick changed by 1.07 in ``bench/objects.py``, the
+    single objects by up to 1.02), at 0.005 by 1.03 and 1.006; at 16:9 -> 1:1 by 1.16
+    and 1.03 at 0.02, 1.08 and 1.02 at 0.005. A floor below :data:`MIN_FLOOR` shrinks
+    objects (the energy does not penalise uniform scaling) and folds more cells.
 
     Parameters
     ----------
