@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from retarget.constraints import Constraints, sliding_border, stretched_boundary
 from retarget.coordinates import FAMILIES, signed_area
+from retarget.crop import LOST_LIMIT, CropChoice, check_crop, cut_fractions, score_window
 from retarget.energy import conformal_energy_matrix
 from retarget.images import check_image
 from retarget.importance import (
@@ -93,11 +94,18 @@ class RetargetResult:
     mesh : Mesh
         The source mesh, in area coordinates (image ``[0, W] x [0, H]``).
     deformed : (V,) complex array
-        Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``).
+        Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``);
+        with a crop, vertices of the cut margins lie outside it.
     weights : (F,) float array
         The per-face energy weights used.
     energy : float
-        Weighted conformal energy ``w* C w`` of the deformation.
+        Weighted conformal energy ``w* C w`` of the deformation (onto the wide target
+        when cropped).
+    crop_window : (x0, y0, x1, y1)
+        The output's rectangle in the coordinates of the map before cutting (area
+        coordinates; ``(0, 0, W', H')`` when nothing was cut).
+    importance_lost : float
+        Fraction of the importance (importance x area) cut away, in [0, 1].
     timings : dict
         Seconds per stage: ``importance``, ``mesh`` (the mesh, its boundary constraints
         and the face weights), ``solve``, ``render``, ``total``. Unless ``threads=1`` the
@@ -105,7 +113,8 @@ class RetargetResult:
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
         ``not_converged``, ``mean_iterations``, ``max_iterations``, ``stiffening_rounds``,
-        ``floor`` (the weight floor used), ``cell``, ``faces``, ``vertices``.
+        ``floor`` (the weight floor used), ``crop`` (the fraction of the squeezed axis
+        cut), ``cell``, ``faces``, ``vertices``.
     """
 
     image: NDArray
@@ -116,6 +125,8 @@ class RetargetResult:
     energy: float
     timings: dict[str, float] = field(default_factory=dict)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    crop_window: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    importance_lost: float = 0.0
 
 
 def retarget(
@@ -136,6 +147,7 @@ def retarget(
     interpolation: str = "bilinear",
     accuracy: str = "fast",
     threads: int | None = None,
+    crop: str | float = "auto",
 ) -> RetargetResult:
     """Change an image's aspect ratio, keeping its important regions undistorted.
 
@@ -179,6 +191,14 @@ def retarget(
         Sampling of the source.
     accuracy : {"fast", "exact"}
         Rendering accuracy (see :func:`retarget.render.render`).
+    crop : {"auto", "none"} or float
+        May unimportant margins be cut where the content cannot fit? ``"none"``: never
+        (the warp alone); a number in [0, 0.5]: at most that fraction of the squeezed
+        axis; ``"auto"``: up to half, only where it measures better
+        (:mod:`retarget.crop`: the map is solved onto a wider target and the window
+        losing the least importance is kept, never cutting through an object or a
+        protected face). ``crop_window`` and ``importance_lost`` of the result say what
+        was cut.
     threads : int, optional
         Threads of the call: OpenCV and the compiled renderer use this many, and with more
         than one the mesh is built in a second thread while the importance is computed.
@@ -208,6 +228,7 @@ def retarget(
     if boundary not in ("sliding", "fixed"):
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
+    crop_mode = check_crop(crop)
     if isinstance(floor, str):
         if floor != "auto":
             raise ValueError(f"floor must be a number in (0, 1] or 'auto', got {floor!r}")
@@ -221,16 +242,18 @@ def retarget(
     map_side = int(max(256, math.ceil(MAP_PIXELS_PER_CELL * max(rows, cols) / edge)))
     map_shape = working_shape(source.shape, map_side)
 
+    def border(grid: Mesh, width: float, height: float) -> Constraints:
+        """The boundary constraints onto a ``width`` x ``height`` target."""
+        if boundary == "sliding":
+            return sliding_border(grid, width, height, coordinates)
+        return stretched_boundary(grid, width, height)
+
     def geometry() -> tuple[Mesh, Constraints, NDArray[np.intp], float]:
         """The mesh, the boundary constraints and the face of every importance-map pixel:
         none of them depends on the importance values."""
         tic = time.perf_counter()
         grid = regular_mesh(mesh, float(cols), float(rows), edge)
-        if boundary == "sliding":
-            constraints = sliding_border(grid, float(out_width), float(out_height),
-                                         coordinates)
-        else:
-            constraints = stretched_boundary(grid, float(out_width), float(out_height))
+        constraints = border(grid, float(out_width), float(out_height))
         pixel_faces = map_pixel_faces(grid, map_shape)
         return grid, constraints, pixel_faces, time.perf_counter() - tic
 
@@ -258,16 +281,26 @@ def retarget(
     peak = dilated_by_cell(importance_small, cell_pixels, FACE_DILATION)
     per_face = mean_importance_per_face(grid, peak, pixel_faces)
     weights = face_weights(per_face, floor=floor, gamma=gamma) * grid.inside_fraction
+    protected = np.zeros(grid.faces.shape[0])
     if layers.protected.any():
         protected = mean_importance_per_face(grid, layers.protected, pixel_faces)
         weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * protected
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
 
     tic = time.perf_counter()
+    plan = _crop_plan(grid, coordinates, weights, constraints, border, per_face,
+                      protected, crop_mode, (cols, rows), (out_width, out_height))
     deformed, weights, matrix, rounds = _solve_without_foldovers(
-        grid, coordinates, weights, constraints, float(out_width), float(out_height)
+        grid, coordinates, weights, plan.constraints, *plan.wide_size
     )
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
+    if plan.choice.cut > 0:
+        # The fold-free solution moved a little: place the window on it again.
+        plan = dataclasses.replace(plan, choice=_window(grid, deformed, per_face,
+                                                        protected, plan, None))
+    shift = plan.choice.offset * (1.0 if plan.axis == 0 else 1j)
+    deformed = deformed - shift
+    window = (shift.real, shift.imag, shift.real + out_width, shift.imag + out_height)
     timings["solve"] = time.perf_counter() - tic
 
     tic = time.perf_counter()
@@ -288,6 +321,7 @@ def retarget(
         "mean_iterations": float(rendered.mean_iterations),
         "max_iterations": int(rendered.max_iterations),
         "stiffening_rounds": rounds,
+        "crop": float(plan.choice.cut),
         "floor": float(floor),
         "cell": float(edge),
         "faces": int(grid.faces.shape[0]),
@@ -296,6 +330,7 @@ def retarget(
     return RetargetResult(
         image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
+        crop_window=window, importance_lost=float(plan.choice.lost),
     )
 
 
@@ -419,6 +454,80 @@ def _solve_without_foldovers(
         if not folded.any():
             break
     return deformed, weights, matrix, rounds
+
+
+@dataclass(frozen=True)
+class _CropPlan:
+    """The target the map is solved onto, and the window of it that is kept."""
+
+    constraints: Constraints
+    wide_size: tuple[float, float]
+    axis: int
+    window_length: float
+    scale: float
+    choice: CropChoice
+
+
+def _crop_plan(
+    grid: Mesh,
+    coordinates: str,
+    weights: NDArray[np.float64],
+    constraints: Constraints,
+    border,
+    importance: NDArray[np.float64],
+    protected: NDArray[np.float64],
+    mode: str | float,
+    source_size: tuple[int, int],
+    out_size: tuple[int, int],
+) -> _CropPlan:
+    """Choose how much of the squeezed axis to cut (:mod:`retarget.crop`).
+
+    The candidates' targets differ in one length only, on which the constraint values,
+    hence the solution, depend linearly: two solves with one factorisation give every
+    candidate exactly, by interpolation.
+    """
+    (cols, rows), (out_width, out_height) = source_size, out_size
+    axis = 0 if out_width / cols < out_height / rows else 1
+    scale = out_height / rows if axis == 0 else out_width / cols
+    length = float(out_width if axis == 0 else out_height)
+    source_length = (cols if axis == 0 else rows) * scale
+    cuts = cut_fractions(mode, source_length, length)
+    plain = _CropPlan(constraints, (float(out_width), float(out_height)), axis, length, scale,
+                      CropChoice(0.0, 0.0, 0.0, 0.0))
+    if cuts.size == 1:
+        return plain
+
+    def size(cut: float) -> tuple[float, float]:
+        wide = length / (1.0 - cut)
+        return (wide, float(out_height)) if axis == 0 else (float(out_width), wide)
+
+    widest = border(grid, *size(float(cuts[-1])))
+    solver = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), constraints)
+    narrow = solver.solve()
+    wide = solver.solve(widest.targets, widest.coordinate_values, widest.row_values)
+    span = length / (1.0 - float(cuts[-1])) - length
+    best = plain
+    for cut in cuts:
+        t = (length / (1.0 - cut) - length) / span
+        trial = dataclasses.replace(plain, wide_size=size(float(cut)), choice=CropChoice(
+            float(cut), 0.0, 0.0, 0.0))
+        choice = _window(grid, narrow + t * (wide - narrow), importance, protected, trial,
+                         LOST_LIMIT if mode == "auto" else None)
+        if cut == 0 or choice.score < best.choice.score:
+            best = dataclasses.replace(trial, choice=choice)
+    if best.choice.cut > 0:
+        best = dataclasses.replace(best, constraints=border(grid, *best.wide_size))
+    return best
+
+
+def _window(grid: Mesh, deformed: NDArray[np.complex128], importance: NDArray[np.float64],
+            protected: NDArray[np.float64], plan: _CropPlan, lost_limit: float | None
+            ) -> CropChoice:
+    return score_window(
+        grid, deformed, importance, protected, cut=plan.choice.cut, axis=plan.axis,
+        wide_length=plan.wide_size[plan.axis], window_length=plan.window_length,
+        scale=plan.scale, lost_limit=lost_limit,
+    )
 
 
 def _near_any(

@@ -72,7 +72,8 @@ def test_energy_on_photo_weights_is_below_the_fixed_stretch():
 
 
 def test_retarget_uses_border_sliding():
-    result = pipeline.retarget(skimage.data.chelsea(), aspect="9:16")
+    # The warp alone: a crop would move the cut sides off the output on purpose.
+    result = pipeline.retarget(skimage.data.chelsea(), aspect="9:16", crop="none")
     width, height = result.image.shape[1], result.image.shape[0]
     assert folds_over_target(result.mesh, result.deformed, width, height) == 0
     assert border_deviation(result.mesh, result.deformed, width, height) < 0.05
