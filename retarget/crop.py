@@ -6,36 +6,42 @@ keeps its size and squashes it. Cropping unimportant margins lets it stay large 
 its proportions (in the RetargetMe study of Rubinstein et al. 2010 plain cropping ranked
 near the top and the multi-operator method, crop + scale + seams, first).
 
-Formulation, in the paper's framework. The map is solved onto a *wider* target: along
-the squeezed axis the target rectangle of length ``L'`` becomes ``L' / (1 - k)`` for a cut
-fraction ``k``, the other axis unchanged, and the output is the window of length ``L'``
-of that map that loses the least importance. The wider targets differ only in the
-values of the boundary constraints, not in the energy or the constraints' pattern, so
-one factorisation serves every candidate ``k`` (the solution is linear in the constraint
-values; paper §5.1). Each candidate is scored by
+Formulation, in the paper's framework. Cutting a margin of the source moves the
+boundary constraints of the sliding border (paper §5.1: constraints that make the
+outline the target rectangle) from the image's sides to the window's: the window, not
+the image, must fill the target, and the margins outside it are free. The map is solved
+for the warp alone and, where that is not good enough (:data:`GOOD_ENOUGH`), for the
+windows cutting the most allowed fraction ``k`` of the squeezed axis and half of it;
+each is scored by
 
     distortion + SHRINK_WEIGHT * shrinking + LOST_WEIGHT * lost + CUT_WEIGHT * k
 
 - *distortion*: the importance-weighted mean of ``sigma_max / sigma_min - 1`` over the
-  faces in the window (:func:`retarget.energy.face_distortion`);
-- *shrinking*: the importance-weighted mean of ``1 - area ratio`` of those faces beyond
+  faces (:func:`retarget.energy.face_distortion`);
+- *shrinking*: the importance-weighted mean of ``1 - area ratio`` of the faces beyond
   :data:`SHRINK_TOLERANCE`, the area ratio against the scale of the kept axis (a
-  conformal map may keep a shape by shrinking it);
-- *lost*: the fraction of the total importance mass (importance x area) outside the
-  window;
-- ``k`` itself, so that nothing is cut for nothing.
+  conformal map may keep a shape by shrinking it, since the energy does not penalise a
+  uniform scale);
+- *lost*: the fraction of the importance map's total outside the window;
+- ``k`` itself, so that nothing is cut for nothing,
 
-A window is allowed only if no face of an object (importance at least
-:data:`OBJECT_LEVEL`) or of a protected region straddles a cut, and, for ``"auto"``,
-if it loses at most :data:`LOST_LIMIT` of the importance. ``k = 0`` (no crop) is always
-allowed, so the warp alone is the fallback. Ties in the window's position go to the
-centre, so an image of uniform importance is cut symmetrically or not at all.
+and the lowest score wins. The window is chosen in the source, where objects have
+their own shape: it is the run of columns (or rows) that loses the least importance
+without a cut within half a cell of a pixel of an object (importance at least
+:data:`OBJECT_LEVEL`) or of a protected region, and, for ``"auto"``, losing at most
+:data:`LOST_LIMIT`. The warp alone is always a candidate, so it is the fallback. Ties in
+the window's position go to the centre, so an image of uniform importance is cut
+symmetrically or not at all.
+
+Why not solve onto a wider target and cut the map's margins instead (one factorisation
+for every candidate, the solution being linear in the target's width)? That was tried
+first: the warp squeezes the unimportant margins into slivers before they can be cut,
+so on photos whose objects span most of the frame every cut ran through an object.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,12 +51,15 @@ from retarget.mesh import Mesh
 
 __all__ = [
     "AUTO_MAX_CUT",
+    "CUT_WEIGHT",
+    "GOOD_ENOUGH",
     "LOST_LIMIT",
+    "LOST_WEIGHT",
     "OBJECT_LEVEL",
-    "CropChoice",
     "check_crop",
     "cut_fractions",
-    "score_window",
+    "source_window",
+    "warp_score",
 ]
 
 #: The most of the squeezed axis ``crop="auto"`` may cut.
@@ -68,10 +77,10 @@ SHRINK_WEIGHT = 0.5
 SHRINK_TOLERANCE = 0.3
 LOST_WEIGHT = 2.0
 CUT_WEIGHT = 0.1
-#: Cut fractions tried between none and the most allowed.
-CANDIDATES = 6
-#: Window positions tried along the cut axis.
-POSITIONS = 129
+#: Cut fractions tried besides none: the most allowed and this many fractions of it.
+CANDIDATES = (1.0, 0.5)
+#: Warp-only scores below this are kept without trying a crop (moderate changes).
+GOOD_ENOUGH = 0.03
 
 
 def check_crop(crop: str | float | None) -> str | float:
@@ -103,113 +112,86 @@ def check_crop(crop: str | float | None) -> str | float:
 
 
 def cut_fractions(crop: str | float, source_length: float, target_length: float) -> NDArray:
-    """The cut fractions ``k`` to try: from 0 to the most allowed, at most down to the
-    source's own length (a wider target than the source would enlarge it to cut it)."""
+    """The cut fractions ``k`` of the source's squeezed axis to try besides none: the most
+    allowed and half of it, at most what leaves the target's length at the kept axis'
+    scale (cutting more would have to enlarge)."""
     most = AUTO_MAX_CUT if crop == "auto" else 0.0 if crop == "none" else float(crop)
     most = min(most, max(0.0, 1.0 - target_length / source_length))
     if most <= 1e-9:
-        return np.zeros(1)
-    return np.linspace(0.0, most, CANDIDATES)
+        return np.zeros(0)
+    return most * np.asarray(CANDIDATES)
 
 
-@dataclass(frozen=True)
-class CropChoice:
-    """One candidate cut and its best window.
+def source_window(
+    column_importance: NDArray[np.float64],
+    column_solid: NDArray[np.bool_],
+    keep: int,
+    margin: int,
+) -> tuple[int, float] | None:
+    """The run of ``keep`` source columns (or rows) that loses the least importance
+    without a cut within ``margin`` of a solid one.
 
-    Attributes
+    Parameters
     ----------
-    cut : float
-        Fraction ``k`` of the wide target's squeezed axis cut away.
-    offset : float
-        Start of the window along the cut axis, in the wide target's coordinates.
-    lost : float
-        Fraction of the importance mass outside the window.
-    score : float
-        The score of the module notes (lower is better); ``inf`` when not allowed.
+    column_importance : (L,) float array
+        Importance summed over each column (non-negative).
+    column_solid : (L,) bool array
+        Columns holding a pixel of an object or of a protected region.
+    keep : int
+        Columns kept, in [1, L].
+    margin : int
+        Columns on each side of a cut that must not be solid.
+
+    Returns
+    -------
+    (start, lost) or None
+        The first kept column and the fraction of the importance outside; None when
+        every position cuts through something solid. Ties go to the centre.
     """
+    length = column_importance.size
+    cumulative = np.concatenate([[0.0], np.cumsum(column_importance)])
+    total = float(cumulative[-1])
+    starts = np.arange(length - keep + 1)
+    lost = (total - (cumulative[starts + keep] - cumulative[starts])) / max(total, 1e-300)
+    solid = np.concatenate([[0], np.cumsum(column_solid)])
 
-    cut: float
-    offset: float
-    lost: float
-    score: float
+    def clear(line: NDArray[np.intp]) -> NDArray[np.bool_]:
+        low, high = np.clip(line - margin, 0, length), np.clip(line + margin, 0, length)
+        return (solid[high] - solid[low]) == 0
+
+    allowed = ((starts == 0) | clear(starts)) & ((starts + keep == length) | clear(starts + keep))
+    if not allowed.any():
+        return None
+    best = np.flatnonzero(allowed & (lost <= lost[allowed].min() + 1e-9))
+    start = int(best[np.argmin(np.abs(best - (length - keep) / 2))])
+    return start, float(lost[start])
 
 
-def score_window(
-    mesh: Mesh,
-    deformed: NDArray[np.complex128],
-    importance: NDArray[np.float64],
-    protected: NDArray[np.float64],
-    *,
-    cut: float,
-    axis: int,
-    wide_length: float,
-    window_length: float,
-    scale: float,
-    lost_limit: float | None,
-) -> CropChoice:
-    """The best window of a solution onto a wide target, and its score.
+def warp_score(mesh: Mesh, deformed: NDArray[np.complex128],
+               importance: NDArray[np.float64], scale: float) -> float:
+    """Distortion plus shrinking of the important faces of a solution (module notes).
 
     Parameters
     ----------
     mesh : Mesh
-        The source mesh.
     deformed : (V,) complex array
-        The solution onto the wide target.
-    importance, protected : (F,) float arrays
-        Per-face importance in [0, 1] and protection (> 0 where protected).
-    cut : float
-        The cut fraction this solution was made for.
-    axis : {0, 1}
-        The cut axis: 0 for x (the target is narrower), 1 for y.
-    wide_length, window_length : float
-        The wide target's length along the axis, and the output's.
+    importance : (F,) float array
+        Per-face importance in [0, 1].
     scale : float
         Output over input along the kept axis: the scale of an undistorted object.
-    lost_limit : float or None
-        Largest lost importance allowed, if any.
     """
-    polygons = deformed[mesh.faces]
-    along = polygons.real if axis == 0 else polygons.imag
-    # Parts of border faces beyond the wide target lie outside the image: not cut.
-    low = np.clip(along.min(axis=1), 0.0, wide_length)
-    high = np.clip(along.max(axis=1), 0.0, wide_length)
-    mass = importance * mesh.face_area * mesh.inside_fraction
-    total = float(mass.sum())
-    slack = wide_length - window_length
-    offsets = np.linspace(0.0, slack, POSITIONS if slack > 1e-9 else 1)
-    starts, ends = offsets[None, :], offsets[None, :] + window_length
-    span = np.maximum(high - low, 1e-12)[:, None]
-    inside = np.clip((np.minimum(high[:, None], ends) - np.maximum(low[:, None], starts))
-                     / span, 0.0, 1.0)
-    lost = ((1.0 - inside) * mass[:, None]).sum(axis=0) / max(total, 1e-300)
-    solid = (importance >= OBJECT_LEVEL) | (protected > 0)
-    cut_start = (offsets > 1e-9)[None, :] & (low[:, None] < starts) & (high[:, None] > starts)
-    cut_end = (offsets < slack - 1e-9)[None, :] & (low[:, None] < ends) & (high[:, None] > ends)
-    through = ((cut_start | cut_end) & solid[:, None]).any(axis=0)
-    allowed = ~through if cut > 0 else np.ones(offsets.size, bool)
-    if cut > 0 and lost_limit is not None:
-        allowed &= lost <= lost_limit
-    if not allowed.any():
-        return CropChoice(cut, 0.0, float(lost.min()), math.inf)
-    # Least lost importance; ties (within a part in a million) to the centre.
-    candidates = np.flatnonzero(allowed & (lost <= lost[allowed].min() + 1e-6))
-    best = candidates[np.argmin(np.abs(offsets[candidates] - slack / 2))]
-    offset = float(offsets[best])
-    kept = inside[:, best]
-    weight = importance * mesh.face_area * mesh.inside_fraction * kept
+    weight = importance * mesh.face_area * mesh.inside_fraction
     distortion = face_distortion(mesh, deformed)
     finite = np.isfinite(distortion) & (weight > 0)
-    if not finite.any() or weight[finite].sum() <= 0:
-        return CropChoice(cut, offset, float(lost[best]), CUT_WEIGHT * cut)
+    if not finite.any():
+        return 0.0
     w = weight[finite]
     mean_distortion = float(np.sum(w * (distortion[finite] - 1.0)) / w.sum())
-    source_area = mesh.face_area * scale * scale
-    area_ratio = np.abs(_signed_areas(polygons[finite])) / source_area
+    area_ratio = np.abs(_signed_areas(deformed[mesh.faces[finite]])) / (
+        mesh.face_area * scale * scale)
     shrinking = float(np.sum(w * np.clip(1.0 - SHRINK_TOLERANCE - area_ratio, 0.0, 1.0))
                       / w.sum())
-    score = (mean_distortion + SHRINK_WEIGHT * shrinking + LOST_WEIGHT * float(lost[best])
-             + CUT_WEIGHT * cut)
-    return CropChoice(cut, offset, float(lost[best]), score)
+    return mean_distortion + SHRINK_WEIGHT * shrinking
 
 
 def _signed_areas(polygons: NDArray[np.complex128]) -> NDArray[np.float64]:

@@ -27,13 +27,24 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import cv2
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from retarget.constraints import Constraints, sliding_border, stretched_boundary
 from retarget.coordinates import FAMILIES, signed_area
-from retarget.crop import LOST_LIMIT, CropChoice, check_crop, cut_fractions, score_window
+from retarget.crop import (
+    CUT_WEIGHT,
+    GOOD_ENOUGH,
+    LOST_LIMIT,
+    LOST_WEIGHT,
+    OBJECT_LEVEL,
+    check_crop,
+    cut_fractions,
+    source_window,
+    warp_score,
+)
 from retarget.energy import conformal_energy_matrix
 from retarget.images import check_image
 from retarget.importance import (
@@ -92,18 +103,19 @@ class RetargetResult:
     importance : (h, w) float32 array
         The importance map at its working resolution (covering the whole input).
     mesh : Mesh
-        The source mesh, in area coordinates (image ``[0, W] x [0, H]``).
+        The source mesh, in area coordinates (image ``[0, W] x [0, H]``); when cropped,
+        it covers the kept window only.
     deformed : (V,) complex array
-        Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``);
-        with a crop, vertices of the cut margins lie outside it.
+        Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``).
     weights : (F,) float array
         The per-face energy weights used.
     energy : float
-        Weighted conformal energy ``w* C w`` of the deformation (onto the wide target
-        when cropped).
+        Weighted conformal energy ``w* C w`` of the deformation (of the window, when
+        cropped).
     crop_window : (x0, y0, x1, y1)
-        The output's rectangle in the coordinates of the map before cutting (area
-        coordinates; ``(0, 0, W', H')`` when nothing was cut).
+        The output's rectangle in output coordinates before cutting: the cut margins
+        counted at the scale of the kept axis (``(0, 0, W', H')`` when nothing was cut;
+        ``diagnostics["crop_source"]`` gives the kept source columns or rows).
     importance_lost : float
         Fraction of the importance (importance x area) cut away, in [0, 1].
     timings : dict
@@ -195,10 +207,11 @@ def retarget(
         May unimportant margins be cut where the content cannot fit? ``"none"``: never
         (the warp alone); a number in [0, 0.5]: at most that fraction of the squeezed
         axis; ``"auto"``: up to half, only where it measures better
-        (:mod:`retarget.crop`: the map is solved onto a wider target and the window
-        losing the least importance is kept, never cutting through an object or a
-        protected face). ``crop_window`` and ``importance_lost`` of the result say what
-        was cut.
+        (:mod:`retarget.crop`: where the warp alone distorts or shrinks what is
+        important, the windows of the source that lose the least importance without
+        cutting through an object or a protected face are warped too, and the best
+        scoring result is kept). ``crop_window`` and ``importance_lost`` of the result
+        and ``diagnostics["crop"]`` say what was cut.
     threads : int, optional
         Threads of the call: OpenCV and the compiled renderer use this many, and with more
         than one the mesh is built in a second thread while the importance is computed.
@@ -229,6 +242,7 @@ def retarget(
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
     crop_mode = check_crop(crop)
+    floor_option = floor
     if isinstance(floor, str):
         if floor != "auto":
             raise ValueError(f"floor must be a number in (0, 1] or 'auto', got {floor!r}")
@@ -288,20 +302,24 @@ def retarget(
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
 
     tic = time.perf_counter()
-    plan = _crop_plan(grid, coordinates, weights, constraints, border, per_face,
-                      protected, crop_mode, (cols, rows), (out_width, out_height))
     deformed, weights, matrix, rounds = _solve_without_foldovers(
-        grid, coordinates, weights, plan.constraints, *plan.wide_size
+        grid, coordinates, weights, constraints, float(out_width), float(out_height)
     )
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
-    if plan.choice.cut > 0:
-        # The fold-free solution moved a little: place the window on it again.
-        plan = dataclasses.replace(plan, choice=_window(grid, deformed, per_face,
-                                                        protected, plan, None))
-    shift = plan.choice.offset * (1.0 if plan.axis == 0 else 1j)
-    deformed = deformed - shift
-    window = (shift.real, shift.imag, shift.real + out_width, shift.imag + out_height)
     timings["solve"] = time.perf_counter() - tic
+
+    if crop_mode != "none":
+        tic = time.perf_counter()
+        options = dict(mesh=mesh, coordinates=coordinates, cell=cell, boundary=boundary,
+                       importance=importance, importance_mode=importance_mode,
+                       floor=floor_option, gamma=gamma, interpolation=interpolation,
+                       accuracy=accuracy, threads=threads)
+        cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
+                           (out_width, out_height), importance_map, protect_mask, options)
+        if cropped is not None:
+            cropped.timings["crop"] = time.perf_counter() - tic
+            cropped.timings["total"] = time.perf_counter() - started
+            return cropped
 
     tic = time.perf_counter()
     half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
@@ -321,7 +339,7 @@ def retarget(
         "mean_iterations": float(rendered.mean_iterations),
         "max_iterations": int(rendered.max_iterations),
         "stiffening_rounds": rounds,
-        "crop": float(plan.choice.cut),
+        "crop": 0.0,
         "floor": float(floor),
         "cell": float(edge),
         "faces": int(grid.faces.shape[0]),
@@ -330,7 +348,7 @@ def retarget(
     return RetargetResult(
         image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
-        crop_window=window, importance_lost=float(plan.choice.lost),
+        crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
     )
 
 
@@ -456,78 +474,87 @@ def _solve_without_foldovers(
     return deformed, weights, matrix, rounds
 
 
-@dataclass(frozen=True)
-class _CropPlan:
-    """The target the map is solved onto, and the window of it that is kept."""
-
-    constraints: Constraints
-    wide_size: tuple[float, float]
-    axis: int
-    window_length: float
-    scale: float
-    choice: CropChoice
-
-
-def _crop_plan(
-    grid: Mesh,
-    coordinates: str,
-    weights: NDArray[np.float64],
-    constraints: Constraints,
-    border,
-    importance: NDArray[np.float64],
-    protected: NDArray[np.float64],
+def _cropped(
+    source: NDArray,
     mode: str | float,
-    source_size: tuple[int, int],
+    grid: Mesh,
+    deformed: NDArray[np.complex128],
+    layers,
+    pixel_faces: NDArray[np.intp],
     out_size: tuple[int, int],
-) -> _CropPlan:
-    """Choose how much of the squeezed axis to cut (:mod:`retarget.crop`).
-
-    The candidates' targets differ in one length only, on which the constraint values,
-    hence the solution, depend linearly: two solves with one factorisation give every
-    candidate exactly, by interpolation.
-    """
-    (cols, rows), (out_width, out_height) = source_size, out_size
+    importance_map: ArrayLike | None,
+    protect_mask: ArrayLike | None,
+    options: dict[str, Any],
+) -> RetargetResult | None:
+    """The best crop-and-warp result if it scores better than the warp alone (``grid``,
+    ``deformed``), else None (:mod:`retarget.crop`)."""
+    rows, cols = source.shape[:2]
+    out_width, out_height = out_size
     axis = 0 if out_width / cols < out_height / rows else 1
     scale = out_height / rows if axis == 0 else out_width / cols
-    length = float(out_width if axis == 0 else out_height)
-    source_length = (cols if axis == 0 else rows) * scale
-    cuts = cut_fractions(mode, source_length, length)
-    plain = _CropPlan(constraints, (float(out_width), float(out_height)), axis, length, scale,
-                      CropChoice(0.0, 0.0, 0.0, 0.0))
-    if cuts.size == 1:
-        return plain
-
-    def size(cut: float) -> tuple[float, float]:
-        wide = length / (1.0 - cut)
-        return (wide, float(out_height)) if axis == 0 else (float(out_width), wide)
-
-    widest = border(grid, *size(float(cuts[-1])))
-    solver = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), constraints)
-    narrow = solver.solve()
-    wide = solver.solve(widest.targets, widest.coordinate_values, widest.row_values)
-    span = length / (1.0 - float(cuts[-1])) - length
-    best = plain
+    length, target = (cols, out_width) if axis == 0 else (rows, out_height)
+    cuts = cut_fractions(mode, length * scale, target)
+    importance = layers.importance
+    if cuts.size == 0:
+        return None
+    best_score = warp_score(grid, deformed, mean_importance_per_face(
+        grid, importance, pixel_faces), scale)
+    if best_score < GOOD_ENOUGH:
+        return None
+    solid = (importance >= OBJECT_LEVEL) | (layers.protected > 0)
+    profile = importance.sum(axis=axis).astype(np.float64)
+    solid_lines = solid.any(axis=axis)
+    map_length = importance.shape[1 - axis]
+    margin = max(1, round(0.5 * grid.edge * map_length / length))
+    best = None
     for cut in cuts:
-        t = (length / (1.0 - cut) - length) / span
-        trial = dataclasses.replace(plain, wide_size=size(float(cut)), choice=CropChoice(
-            float(cut), 0.0, 0.0, 0.0))
-        choice = _window(grid, narrow + t * (wide - narrow), importance, protected, trial,
-                         LOST_LIMIT if mode == "auto" else None)
-        if cut == 0 or choice.score < best.choice.score:
-            best = dataclasses.replace(trial, choice=choice)
-    if best.choice.cut > 0:
-        best = dataclasses.replace(best, constraints=border(grid, *best.wide_size))
-    return best
-
-
-def _window(grid: Mesh, deformed: NDArray[np.complex128], importance: NDArray[np.float64],
-            protected: NDArray[np.float64], plan: _CropPlan, lost_limit: float | None
-            ) -> CropChoice:
-    return score_window(
-        grid, deformed, importance, protected, cut=plan.choice.cut, axis=plan.axis,
-        wide_length=plan.wide_size[plan.axis], window_length=plan.window_length,
-        scale=plan.scale, lost_limit=lost_limit,
+        window = source_window(profile, solid_lines, max(1, round((1 - cut) * map_length)),
+                               margin)
+        if window is None or (mode == "auto" and window[1] > LOST_LIMIT):
+            continue
+        start = round(window[0] * length / map_length)
+        stop = min(length, start + round((1 - cut) * length))
+        part = (slice(None), slice(start, stop)) if axis == 0 else (slice(start, stop),)
+        result = retarget(
+            source[part], size=out_size, crop="none",
+            importance_map=_window_of(importance_map, (rows, cols), part, cv2.INTER_LINEAR),
+            protect_mask=_window_of(protect_mask, (rows, cols), part, cv2.INTER_NEAREST),
+            **options,
+        )
+        score = (warp_score(result.mesh, result.deformed, mean_importance_per_face(
+            result.mesh, result.importance), scale) + LOST_WEIGHT * window[1]
+            + CUT_WEIGHT * float(cut))
+        if score < best_score:
+            best_score, best = score, (result, start, stop, window[1])
+    if best is None:
+        return None
+    result, start, stop, lost = best
+    offset = start * (1.0 if axis == 0 else 1j)
+    shown = start * scale
+    window_box = ((shown, 0.0, shown + out_width, float(out_height)) if axis == 0 else
+                  (0.0, shown, float(out_width), shown + out_height))
+    diagnostics = {**result.diagnostics, "crop": 1.0 - (stop - start) / length,
+                   "crop_source": (start, stop)}
+    return dataclasses.replace(
+        result, importance=importance,
+        mesh=dataclasses.replace(result.mesh, vertices=result.mesh.vertices + offset),
+        crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
+        timings=dict(result.timings),
     )
+
+
+def _window_of(values: ArrayLike | None, shape: tuple[int, int], part: tuple,
+               interpolation: int) -> NDArray | None:
+    """A user map of any size, resized to the image and cut to the window."""
+    if values is None:
+        return None
+    array = np.asarray(values)
+    if array.dtype == bool:
+        array = array.astype(np.uint8)
+    if array.ndim not in (2, 3) or array.size == 0:
+        return array  # left to the validation of the call it goes to
+    resized = cv2.resize(array, (shape[1], shape[0]), interpolation=interpolation)
+    return resized[part]
 
 
 def _near_any(

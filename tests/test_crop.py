@@ -10,11 +10,15 @@ import numpy as np
 import pytest
 
 from retarget import retarget
-from retarget.constraints import sliding_border
-from retarget.crop import check_crop, cut_fractions, score_window
-from retarget.energy import conformal_energy_matrix
+from retarget.crop import (
+    SHRINK_TOLERANCE,
+    SHRINK_WEIGHT,
+    check_crop,
+    cut_fractions,
+    source_window,
+    warp_score,
+)
 from retarget.mesh import regular_mesh
-from retarget.solve import ConformalSolver
 
 _BENCH = pathlib.Path(__file__).resolve().parents[1] / "bench" / "objects.py"
 _spec = importlib.util.spec_from_file_location("bench_objects", _BENCH)
@@ -23,59 +27,66 @@ sys.modules[_spec.name] = objects
 _spec.loader.exec_module(objects)
 
 
-def test_solutions_onto_wider_targets_are_linear_in_the_width():
-    """Why two solves serve every candidate: the constraint values, hence the minimiser,
-    are affine in the target's width."""
-    mesh = regular_mesh("hexagon", 320.0, 240.0, 16.0)
-    rng = np.random.default_rng(0)
-    weights = 0.02 + rng.random(mesh.faces.shape[0])
-    matrix = conformal_energy_matrix(mesh, "mean_value", weights)
-    narrow, mid, wide = (sliding_border(mesh, w, 240.0) for w in (180.0, 230.0, 300.0))
-    solver = ConformalSolver(matrix, narrow)
-    a = solver.solve()
-    b = solver.solve(wide.targets, wide.coordinate_values, wide.row_values)
-    direct = ConformalSolver(matrix, mid).solve()
-    t = (230.0 - 180.0) / (300.0 - 180.0)
-    np.testing.assert_allclose(a + t * (b - a), direct, atol=1e-9 * 300)
-
-
-def test_score_window_never_cuts_through_an_object():
-    """Objects at random places: every allowed window keeps each whole or drops it, and
-    the chosen one loses the least importance among them."""
-    mesh = regular_mesh("hexagon", 300.0, 200.0, 10.0)
-    centres = mesh.vertices[mesh.faces].mean(axis=1)
+def test_source_window_never_cuts_through_an_object():
+    """Objects at random places: the window keeps each whole or drops it, keeps one that
+    fits, and loses the least importance among the windows that cut nothing."""
     rng = np.random.default_rng(5)
-    for _ in range(20):
-        cx, r = rng.uniform(40, 260), rng.uniform(15, 35)
-        importance = (np.abs(centres - (cx + 100j)) < r).astype(float)
-        deformed = mesh.vertices * 1.0  # the wide target is the source itself
-        choice = score_window(mesh, deformed, importance, np.zeros_like(importance), cut=0.4,
-                              axis=0, wide_length=300.0, window_length=180.0, scale=1.0,
-                              lost_limit=None)
-        start, end = choice.offset, choice.offset + 180.0
-        polygons = deformed[mesh.faces]
-        low, high = polygons.real.min(axis=1), polygons.real.max(axis=1)
-        solid = importance >= 0.5
-        for line in (start, end):
-            if 1e-9 < line < 300.0 - 1e-9:
-                assert not (solid & (low < line) & (high > line)).any()
-        if 2 * r < 150:  # an object that fits is kept
-            assert choice.lost < 0.05
+    for _ in range(50):
+        length, keep, margin = 300, int(rng.integers(120, 280)), 4
+        importance = rng.random(length) * 0.05
+        solid = np.zeros(length, bool)
+        start = int(rng.integers(0, length - 40))
+        width = int(rng.integers(10, 40))
+        solid[start:start + width] = True
+        importance[solid] = 1.0
+        found = source_window(importance, solid, keep, margin)
+        assert found is not None  # cutting at the image's ends is always possible
+        first, lost = found
+        for line in (first, first + keep):
+            if 0 < line < length:
+                assert not solid[max(0, line - margin):line + margin].any()
+        if width + 2 * margin < keep:
+            assert solid[first:first + keep].sum() == width  # the object is kept
+        total = importance.sum()
+        assert lost == pytest.approx(1 - importance[first:first + keep].sum() / total)
+
+
+def test_source_window_refuses_when_every_cut_goes_through_an_object():
+    solid = np.ones(100, bool)
+    assert source_window(np.ones(100), solid, 60, 2) is None
+    assert source_window(np.ones(100), solid, 100, 2) == (0, 0.0)
+
+
+def test_source_window_ties_go_to_the_centre():
+    assert source_window(np.ones(100), np.zeros(100, bool), 60, 2)[0] == 20
+
+
+def test_warp_score_is_zero_for_a_similarity_and_counts_shrinking():
+    mesh = regular_mesh("hexagon", 120.0, 90.0, 10.0)
+    importance = np.ones(mesh.faces.shape[0])
+    rotated = mesh.vertices * np.exp(0.3j) + 5
+    assert warp_score(mesh, rotated, importance, 1.0) == pytest.approx(0, abs=1e-12)
+    # Shrinking within the tolerance is free; beyond it costs SHRINK_WEIGHT per unit.
+    assert warp_score(mesh, mesh.vertices * np.sqrt(0.8), importance, 1.0) == pytest.approx(
+        0, abs=1e-12)
+    half = warp_score(mesh, mesh.vertices * np.sqrt(0.5), importance, 1.0)
+    assert half == pytest.approx(SHRINK_WEIGHT * (1 - SHRINK_TOLERANCE - 0.5))
+    stretched = mesh.vertices.real * 0.5 + 1j * mesh.vertices.imag
+    assert warp_score(mesh, stretched, importance, 1.0) > 0.9  # sigma ratio 2
 
 
 def test_uniform_importance_is_cropped_symmetrically_or_not_at_all():
     image = np.random.default_rng(2).integers(0, 255, (240, 320, 3), dtype=np.uint8)
     for crop in (0.3, "auto"):
-        result = retarget(image, aspect="1:1", importance_map=np.ones((24, 32)),
+        result = retarget(image, aspect="9:16", importance_map=np.ones((24, 32)),
                           importance_mode="replace", crop=crop)
         x0, y0, x1, y1 = result.crop_window
-        wide = result.diagnostics["crop"]
-        assert (y0, y1) == (0.0, 240.0) and x1 - x0 == pytest.approx(240.0)
-        if wide > 0:
-            total = 240.0 / (1.0 - wide)
-            assert x0 == pytest.approx((total - 240.0) / 2, abs=total / 100)
+        assert (y0, y1) == (0.0, 240.0) and x1 - x0 == pytest.approx(135.0)
+        if result.diagnostics["crop"] > 0:
+            start, stop = result.diagnostics["crop_source"]
+            assert abs(start - (320 - stop)) <= 1
         else:
-            assert (x0, x1) == (0.0, 240.0)
+            assert (x0, x1) == (0.0, 135.0)
 
 
 def test_crop_none_is_the_warp_alone():
@@ -107,10 +118,10 @@ def test_auto_crop_keeps_objects_whole_and_large(source, target):
 
 
 def test_cut_fractions():
-    assert cut_fractions("none", 640, 360).tolist() == [0.0]
-    assert cut_fractions(0.2, 640, 360)[-1] == pytest.approx(0.2)
-    assert cut_fractions("auto", 640, 600)[-1] == pytest.approx(1 - 600 / 640)
-    assert cut_fractions("auto", 640, 640).tolist() == [0.0]
+    assert cut_fractions("none", 640, 360).size == 0
+    assert cut_fractions(0.2, 640, 360).max() == pytest.approx(0.2)
+    assert cut_fractions("auto", 640, 600).max() == pytest.approx(1 - 600 / 640)
+    assert cut_fractions("auto", 640, 640).size == 0
 
 
 @pytest.mark.parametrize("bad", [-0.1, 0.6, float("nan"), "some", True, [0.1]])
