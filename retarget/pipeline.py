@@ -27,22 +27,35 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import cv2
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from retarget.constraints import Constraints, sliding_border, stretched_boundary
 from retarget.coordinates import FAMILIES, signed_area
+from retarget.crop import (
+    CUT_WEIGHT,
+    GOOD_ENOUGH,
+    LOST_LIMIT,
+    LOST_WEIGHT,
+    OBJECT_LEVEL,
+    check_crop,
+    cut_fractions,
+    source_window,
+    warp_score,
+)
 from retarget.energy import conformal_energy_matrix
 from retarget.images import check_image
 from retarget.importance import (
-    DEFAULT_FLOOR,
     DEFAULT_GAMMA,
     PROTECT_WEIGHT,
+    dilated_by_cell,
     face_weights,
     importance_layers,
     map_pixel_faces,
     mean_importance_per_face,
+    squeeze_floor,
     working_image,
     working_shape,
 )
@@ -74,6 +87,9 @@ MIN_CELL = 6.0
 #: Working resolution of the importance map: at least this many map pixels per cell edge,
 #: and at least 256 on the long side.
 MAP_PIXELS_PER_CELL = 6.0
+#: Radius, in cells, of the dilation of the importance map before the per-face means
+#: (:func:`retarget.importance.dilated_by_cell`): keeps thin parts of objects stiff.
+FACE_DILATION = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,21 +103,30 @@ class RetargetResult:
     importance : (h, w) float32 array
         The importance map at its working resolution (covering the whole input).
     mesh : Mesh
-        The source mesh, in area coordinates (image ``[0, W] x [0, H]``).
+        The source mesh, in area coordinates (image ``[0, W] x [0, H]``); when cropped,
+        it covers the kept window only.
     deformed : (V,) complex array
         Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``).
     weights : (F,) float array
         The per-face energy weights used.
     energy : float
-        Weighted conformal energy ``w* C w`` of the deformation.
+        Weighted conformal energy ``w* C w`` of the deformation (of the window, when
+        cropped).
+    crop_window : (x0, y0, x1, y1)
+        The output's rectangle in output coordinates before cutting: the cut margins
+        counted at the scale of the kept axis (``(0, 0, W', H')`` when nothing was cut;
+        ``diagnostics["crop_source"]`` gives the kept source columns or rows).
+    importance_lost : float
+        Fraction of the importance (importance x area) cut away, in [0, 1].
     timings : dict
         Seconds per stage: ``importance``, ``mesh`` (the mesh, its boundary constraints
         and the face weights), ``solve``, ``render``, ``total``. Unless ``threads=1`` the
         mesh is built while the importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
-        ``not_converged``, ``mean_iterations``, ``max_iterations``, ``cell``, ``faces``,
-        ``vertices``.
+        ``not_converged``, ``mean_iterations``, ``max_iterations``, ``stiffening_rounds``,
+        ``floor`` (the weight floor used), ``crop`` (the fraction of the squeezed axis
+        cut), ``cell``, ``faces``, ``vertices``.
     """
 
     image: NDArray
@@ -112,6 +137,8 @@ class RetargetResult:
     energy: float
     timings: dict[str, float] = field(default_factory=dict)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    crop_window: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    importance_lost: float = 0.0
 
 
 def retarget(
@@ -127,11 +154,12 @@ def retarget(
     importance_map: ArrayLike | None = None,
     protect_mask: ArrayLike | None = None,
     importance_mode: Literal["add", "replace"] = "add",
-    floor: float = DEFAULT_FLOOR,
+    floor: float | Literal["auto"] = "auto",
     gamma: float = DEFAULT_GAMMA,
     interpolation: str = "bilinear",
     accuracy: str = "fast",
     threads: int | None = None,
+    crop: str | float = "auto",
 ) -> RetargetResult:
     """Change an image's aspect ratio, keeping its important regions undistorted.
 
@@ -163,12 +191,27 @@ def retarget(
         A user importance image and/or a mask of regions to protect, any size.
     importance_mode : {"add", "replace"}
         Combine the user's map with the automatic one (pixelwise maximum) or use it alone.
-    floor, gamma : float
-        Face weight ``floor + (1 - floor) * importance ** gamma``.
+    floor : float or "auto"
+        Weight of the least important face, in (0, 1]: the face weight is ``floor +
+        (1 - floor) * importance ** gamma``. ``"auto"`` lowers it from
+        :data:`~retarget.importance.DEFAULT_FLOOR` (0.02) as the aspect change grows
+        (:func:`~retarget.importance.squeeze_floor`), so the background can absorb strong
+        squeezes; the value used is in ``diagnostics["floor"]``.
+    gamma : float
+        Exponent of the face weight.
     interpolation : {"bilinear", "nearest", "bicubic"}
         Sampling of the source.
     accuracy : {"fast", "exact"}
         Rendering accuracy (see :func:`retarget.render.render`).
+    crop : {"auto", "none"} or float
+        May unimportant margins be cut where the content cannot fit? ``"none"``: never
+        (the warp alone); a number in [0, 0.5]: at most that fraction of the squeezed
+        axis; ``"auto"``: up to half, only where it measures better
+        (:mod:`retarget.crop`: where the warp alone distorts or shrinks what is
+        important, the windows of the source that lose the least importance without
+        cutting through an object or a protected face are warped too, and the best
+        scoring result is kept). ``crop_window`` and ``importance_lost`` of the result
+        and ``diagnostics["crop"]`` say what was cut.
     threads : int, optional
         Threads of the call: OpenCV and the compiled renderer use this many, and with more
         than one the mesh is built in a second thread while the importance is computed.
@@ -198,6 +241,12 @@ def retarget(
     if boundary not in ("sliding", "fixed"):
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
+    crop_mode = check_crop(crop)
+    floor_option = floor
+    if isinstance(floor, str):
+        if floor != "auto":
+            raise ValueError(f"floor must be a number in (0, 1] or 'auto', got {floor!r}")
+        floor = squeeze_floor(out_width / cols, out_height / rows)
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1
     ):
@@ -207,16 +256,18 @@ def retarget(
     map_side = int(max(256, math.ceil(MAP_PIXELS_PER_CELL * max(rows, cols) / edge)))
     map_shape = working_shape(source.shape, map_side)
 
+    def border(grid: Mesh, width: float, height: float) -> Constraints:
+        """The boundary constraints onto a ``width`` x ``height`` target."""
+        if boundary == "sliding":
+            return sliding_border(grid, width, height, coordinates)
+        return stretched_boundary(grid, width, height)
+
     def geometry() -> tuple[Mesh, Constraints, NDArray[np.intp], float]:
         """The mesh, the boundary constraints and the face of every importance-map pixel:
         none of them depends on the importance values."""
         tic = time.perf_counter()
         grid = regular_mesh(mesh, float(cols), float(rows), edge)
-        if boundary == "sliding":
-            constraints = sliding_border(grid, float(out_width), float(out_height),
-                                         coordinates)
-        else:
-            constraints = stretched_boundary(grid, float(out_width), float(out_height))
+        constraints = border(grid, float(out_width), float(out_height))
         pixel_faces = map_pixel_faces(grid, map_shape)
         return grid, constraints, pixel_faces, time.perf_counter() - tic
 
@@ -240,8 +291,11 @@ def retarget(
             pending.result() if pending is not None else geometry())
 
     tic = time.perf_counter()
-    per_face = mean_importance_per_face(grid, importance_small, pixel_faces)
+    cell_pixels = edge * map_shape[1] / cols
+    peak = dilated_by_cell(importance_small, cell_pixels, FACE_DILATION)
+    per_face = mean_importance_per_face(grid, peak, pixel_faces)
     weights = face_weights(per_face, floor=floor, gamma=gamma) * grid.inside_fraction
+    protected = np.zeros(grid.faces.shape[0])
     if layers.protected.any():
         protected = mean_importance_per_face(grid, layers.protected, pixel_faces)
         weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * protected
@@ -253,6 +307,19 @@ def retarget(
     )
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
     timings["solve"] = time.perf_counter() - tic
+
+    if crop_mode != "none":
+        tic = time.perf_counter()
+        options = dict(mesh=mesh, coordinates=coordinates, cell=cell, boundary=boundary,
+                       importance=importance, importance_mode=importance_mode,
+                       floor=floor_option, gamma=gamma, interpolation=interpolation,
+                       accuracy=accuracy, threads=threads)
+        cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
+                           (out_width, out_height), importance_map, protect_mask, options)
+        if cropped is not None:
+            cropped.timings["crop"] = time.perf_counter() - tic
+            cropped.timings["total"] = time.perf_counter() - started
+            return cropped
 
     tic = time.perf_counter()
     half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
@@ -272,6 +339,8 @@ def retarget(
         "mean_iterations": float(rendered.mean_iterations),
         "max_iterations": int(rendered.max_iterations),
         "stiffening_rounds": rounds,
+        "crop": 0.0,
+        "floor": float(floor),
         "cell": float(edge),
         "faces": int(grid.faces.shape[0]),
         "vertices": int(grid.vertices.shape[0]),
@@ -279,6 +348,7 @@ def retarget(
     return RetargetResult(
         image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
+        crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
     )
 
 
@@ -286,6 +356,14 @@ def retarget(
 FOLDOVER_ROUNDS = 8
 #: Factor on the weight of a folded face and its neighbours each round.
 FOLDOVER_STIFFENING = 4.0
+#: Faces squeezed under this fraction of the plain stretch's area are about to fold.
+FOLDOVER_NEAR_AREA = 0.25
+#: Most a face about to fold is stiffened by in one round (by ``NEAR_AREA / area ratio``).
+FOLDOVER_NEAR_STIFFENING = 4.0
+#: Half width, in cell edges, of the band across the squeeze through each fold.
+FOLDOVER_BAND = 3.0
+#: Factor on the weight of the band's faces lighter than the band's median, each round.
+FOLDOVER_BAND_STIFFENING = 1.5
 #: Largest weight local stiffening may reach, relative to the largest original weight.
 FOLDOVER_MAX_WEIGHT = 16.0
 #: Exponents t of the fallback blend ``w^(1 - t) * mean(w)^t`` towards uniform weights.
@@ -308,16 +386,32 @@ def _solve_without_foldovers(
     face covers from the nearest covered pixel, so a fold whose deformed bounding box
     misses the target rectangle ``(0, W') x (0, H')`` is harmless and left alone.
 
-    1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds: multiply the weight of
-       every relevant folded face and of the faces sharing a vertex with it by
-       :data:`FOLDOVER_STIFFENING`, up to :data:`FOLDOVER_MAX_WEIGHT` times the largest
-       original weight (above the importance of any face: where unimportant cells cannot
-       absorb a squeeze, important ones must share it). Weights only grow, so a fold
-       cured in one round does not come back when the squeeze moves elsewhere.
+    1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds, up to
+       :data:`FOLDOVER_MAX_WEIGHT` times the largest original weight (above the
+       importance of any face: where unimportant cells cannot absorb a squeeze, important
+       ones must share it). Each round multiplies the weight of
+
+       - every relevant folded face and the faces sharing a vertex with it by
+         :data:`FOLDOVER_STIFFENING`;
+       - every face squeezed to less than :data:`FOLDOVER_NEAR_AREA` of the area the
+         plain stretch gives it by ``FOLDOVER_NEAR_AREA / ratio``, at most
+         :data:`FOLDOVER_NEAR_STIFFENING` (those fold next when the squeeze moves on);
+       - the faces lighter than the median within :data:`FOLDOVER_BAND` cell edges of a
+         fold across the main squeeze (the row of a fold when the width shrinks most) by
+         :data:`FOLDOVER_BAND_STIFFENING`. The squeeze of a row can only go to the
+         row's cells: stiffening a fold's neighbours alone hands it to the next light
+         cell of the row, which folds in the next round (4:3 -> 9:16 at 1 MP took 9
+         rounds that way, 2 with the band; the photos' importance-weighted distortion in
+         ``bench/quality.py`` did not grow).
+
+       Weights only grow, so a fold cured in one round does not come back when the
+       squeeze moves elsewhere.
     2. If folds remain, blend the (stiffened) weights geometrically towards their mean,
        ``w^(1 - t) mean^t`` for t in :data:`FOLDOVER_BLENDS`, stopping at the first
        fold-free solution; at t = 1 the weights are uniform (up to the inside fractions)
        and the map is close to the plain stretch.
+
+    Every round keeps the sparsity pattern, so the solver refactorises numerically only.
 
     Returns
     -------
@@ -330,18 +424,41 @@ def _solve_without_foldovers(
     ceiling = FOLDOVER_MAX_WEIGHT * float(weights.max())
     weights = weights.copy()
     rounds = 0
+    solver: ConformalSolver | None = None
+    # Area of each face under the plain stretch, and the coordinate across the squeeze.
+    stretch = (target_width / grid.width) * (target_height / grid.height)
+    plain_area = stretch * signed_area(grid.vertices[faces])
+    centres = grid.vertices[faces].mean(axis=1)
+    across = centres.imag if target_width / grid.width < target_height / grid.height else (
+        centres.real)
 
     def attempt(trial: NDArray[np.float64]):
+        # New weights keep the energy's sparsity pattern: after the first round the
+        # solver refactorises numerically only (its ordering and symbolic analysis stay).
+        nonlocal solver
         matrix = conformal_energy_matrix(grid, coordinates, trial)
-        deformed = ConformalSolver(matrix, constraints).solve()
+        if solver is None:
+            solver = ConformalSolver(matrix, constraints)
+        else:
+            solver.refactor(matrix)
+        deformed = solver.solve()
         return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height)
 
     deformed, matrix, folded = attempt(weights)
     while folded.any() and rounds < FOLDOVER_ROUNDS:
+        factor = np.ones(faces.shape[0])
+        band = _near_any(across, across[folded], FOLDOVER_BAND * grid.edge)
+        light = band & (weights < np.median(weights[band]))
+        factor[light] = FOLDOVER_BAND_STIFFENING
+        ratio = signed_area(deformed[faces]) / plain_area
+        near = ratio < FOLDOVER_NEAR_AREA
+        factor[near] = np.maximum(factor[near], np.minimum(
+            FOLDOVER_NEAR_AREA / np.maximum(ratio[near], 1e-12), FOLDOVER_NEAR_STIFFENING))
         touched = np.zeros(count, dtype=bool)
         touched[faces[folded].ravel()] = True
         around = touched[faces].any(axis=1)
-        weights[around] = np.minimum(weights[around] * FOLDOVER_STIFFENING, ceiling)
+        factor[around] = np.maximum(factor[around], FOLDOVER_STIFFENING)
+        weights = np.minimum(weights * factor, np.maximum(ceiling, weights))
         deformed, matrix, folded = attempt(weights)
         rounds += 1
     if not folded.any():
@@ -355,6 +472,100 @@ def _solve_without_foldovers(
         if not folded.any():
             break
     return deformed, weights, matrix, rounds
+
+
+def _cropped(
+    source: NDArray,
+    mode: str | float,
+    grid: Mesh,
+    deformed: NDArray[np.complex128],
+    layers,
+    pixel_faces: NDArray[np.intp],
+    out_size: tuple[int, int],
+    importance_map: ArrayLike | None,
+    protect_mask: ArrayLike | None,
+    options: dict[str, Any],
+) -> RetargetResult | None:
+    """The best crop-and-warp result if it scores better than the warp alone (``grid``,
+    ``deformed``), else None (:mod:`retarget.crop`)."""
+    rows, cols = source.shape[:2]
+    out_width, out_height = out_size
+    axis = 0 if out_width / cols < out_height / rows else 1
+    scale = out_height / rows if axis == 0 else out_width / cols
+    length, target = (cols, out_width) if axis == 0 else (rows, out_height)
+    cuts = cut_fractions(mode, length * scale, target)
+    importance = layers.importance
+    if cuts.size == 0:
+        return None
+    best_score = warp_score(grid, deformed, mean_importance_per_face(
+        grid, importance, pixel_faces), scale)
+    if best_score < GOOD_ENOUGH:
+        return None
+    solid = (importance >= OBJECT_LEVEL) | (layers.protected > 0)
+    profile = importance.sum(axis=axis).astype(np.float64)
+    solid_lines = solid.any(axis=axis)
+    map_length = importance.shape[1 - axis]
+    margin = max(1, round(0.5 * grid.edge * map_length / length))
+    best = None
+    for cut in cuts:
+        window = source_window(profile, solid_lines, max(1, round((1 - cut) * map_length)),
+                               margin)
+        if window is None or (mode == "auto" and window[1] > LOST_LIMIT):
+            continue
+        start = round(window[0] * length / map_length)
+        stop = min(length, start + round((1 - cut) * length))
+        part = (slice(None), slice(start, stop)) if axis == 0 else (slice(start, stop),)
+        result = retarget(
+            source[part], size=out_size, crop="none",
+            importance_map=_window_of(importance_map, (rows, cols), part, cv2.INTER_LINEAR),
+            protect_mask=_window_of(protect_mask, (rows, cols), part, cv2.INTER_NEAREST),
+            **options,
+        )
+        score = (warp_score(result.mesh, result.deformed, mean_importance_per_face(
+            result.mesh, result.importance), scale) + LOST_WEIGHT * window[1]
+            + CUT_WEIGHT * float(cut))
+        if score < best_score:
+            best_score, best = score, (result, start, stop, window[1])
+    if best is None:
+        return None
+    result, start, stop, lost = best
+    offset = start * (1.0 if axis == 0 else 1j)
+    shown = start * scale
+    window_box = ((shown, 0.0, shown + out_width, float(out_height)) if axis == 0 else
+                  (0.0, shown, float(out_width), shown + out_height))
+    diagnostics = {**result.diagnostics, "crop": 1.0 - (stop - start) / length,
+                   "crop_source": (start, stop)}
+    return dataclasses.replace(
+        result, importance=importance,
+        mesh=dataclasses.replace(result.mesh, vertices=result.mesh.vertices + offset),
+        crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
+        timings=dict(result.timings),
+    )
+
+
+def _window_of(values: ArrayLike | None, shape: tuple[int, int], part: tuple,
+               interpolation: int) -> NDArray | None:
+    """A user map of any size, resized to the image and cut to the window."""
+    if values is None:
+        return None
+    array = np.asarray(values)
+    if array.dtype == bool:
+        array = array.astype(np.uint8)
+    if array.ndim not in (2, 3) or array.size == 0:
+        return array  # left to the validation of the call it goes to
+    resized = cv2.resize(array, (shape[1], shape[0]), interpolation=interpolation)
+    return resized[part]
+
+
+def _near_any(
+    values: NDArray[np.float64], anchors: NDArray[np.float64], distance: float
+) -> NDArray[np.bool_]:
+    """Which values lie within ``distance`` of some anchor: (N,) bool."""
+    anchors = np.sort(anchors)
+    index = np.searchsorted(anchors, values)
+    below = anchors[np.maximum(index - 1, 0)]
+    above = anchors[np.minimum(index, anchors.size - 1)]
+    return np.minimum(np.abs(values - below), np.abs(values - above)) <= distance
 
 
 def _relevant_folds(

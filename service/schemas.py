@@ -39,7 +39,9 @@ Coordinates.__doc__ = "Barycentric coordinate family inside each cell."
 DEFAULT_MESH = MeshKind("hexagon")
 DEFAULT_COORDINATES = Coordinates("mean_value")
 IMPORTANCE_DESCRIPTION = (
-    "Automatic importance: auto (the default blend), none (uniform: a plain resize unless "
+    "Automatic importance: auto (the default: salient objects, with contrast, edges and "
+    "fine-grained saliency near them), classic (the blend before it), none (uniform: a "
+    "plain resize unless "
     f"a map or mask is given), one of {', '.join(IMPORTANCE_METHODS)}, or a blend of "
     "those with weights, e.g. contrast:0.7,edges:0.3."
 )

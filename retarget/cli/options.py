@@ -215,7 +215,8 @@ def add_retarget_arguments(parser: argparse.ArgumentParser) -> None:
                         "place (default: %(default)s)")
     method.add_argument(
         "--importance", type=_importance, default="auto", metavar="METHOD",
-        help="importance map: auto, none, one of "
+        help="importance map: auto (salient objects, with detail near them), classic (the "
+        "blend before it: contrast, edges, fine-grained), none, one of "
         f"{', '.join(IMPORTANCE_METHODS)}, or a blend like 'contrast:0.7,edges:0.3' "
         "(default: %(default)s)",
     )

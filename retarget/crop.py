@@ -1,0 +1,199 @@
+"""Crop and warp together: where the content cannot fit, cut unimportant margins.
+
+The conformal energy does not penalise uniform scaling, so when the important content is
+wider than the target (3:2 -> 9:16) the warp keeps its shape only by shrinking it, or
+keeps its size and squashes it. Cropping unimportant margins lets it stay large and keep
+its proportions (in the RetargetMe study of Rubinstein et al. 2010 plain cropping ranked
+near the top and the multi-operator method, crop + scale + seams, first).
+
+Formulation, in the paper's framework. Cutting a margin of the source moves the
+boundary constraints of the sliding border (paper §5.1: constraints that make the
+outline the target rectangle) from the image's sides to the window's: the window, not
+the image, must fill the target, and the margins outside it are free. The map is solved
+for the warp alone and, where that is not good enough (:data:`GOOD_ENOUGH`), for the
+windows cutting the most allowed fraction ``k`` of the squeezed axis and half of it;
+each is scored by
+
+    distortion + SHRINK_WEIGHT * shrinking + LOST_WEIGHT * lost + CUT_WEIGHT * k
+
+- *distortion*: the importance-weighted mean of ``sigma_max / sigma_min - 1`` over the
+  faces (:func:`retarget.energy.face_distortion`);
+- *shrinking*: the importance-weighted mean of ``1 - area ratio`` of the faces beyond
+  :data:`SHRINK_TOLERANCE`, the area ratio against the scale of the kept axis (a
+  conformal map may keep a shape by shrinking it, since the energy does not penalise a
+  uniform scale);
+- *lost*: the fraction of the importance map's total outside the window;
+- ``k`` itself, so that nothing is cut for nothing,
+
+and the lowest score wins. The window is chosen in the source, where objects have
+their own shape: it is the run of columns (or rows) that loses the least importance
+without a cut within half a cell of a pixel of an object (importance at least
+:data:`OBJECT_LEVEL`) or of a protected region, and, for ``"auto"``, losing at most
+:data:`LOST_LIMIT`. The warp alone is always a candidate, so it is the fallback. Ties in
+the window's position go to the centre, so an image of uniform importance is cut
+symmetrically or not at all.
+
+Why not solve onto a wider target and cut the map's margins instead (one factorisation
+for every candidate, the solution being linear in the target's width)? That was tried
+first: the warp squeezes the unimportant margins into slivers before they can be cut,
+so on photos whose objects span most of the frame every cut ran through an object.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from retarget.energy import face_distortion
+from retarget.mesh import Mesh
+
+__all__ = [
+    "AUTO_MAX_CUT",
+    "CUT_WEIGHT",
+    "GOOD_ENOUGH",
+    "LOST_LIMIT",
+    "LOST_WEIGHT",
+    "OBJECT_LEVEL",
+    "check_crop",
+    "cut_fractions",
+    "source_window",
+    "warp_score",
+]
+
+#: The most of the squeezed axis ``crop="auto"`` may cut.
+AUTO_MAX_CUT = 0.5
+#: Largest cut a number may ask for.
+MAX_CUT = 0.5
+#: Importance from which a face counts as part of an object: never cut through.
+OBJECT_LEVEL = 0.5
+#: Largest fraction of the importance ``crop="auto"`` may cut away.
+LOST_LIMIT = 0.10
+#: Weights of the score (see the module notes).
+SHRINK_WEIGHT = 0.5
+#: Shrinking of important faces (area lost) that costs nothing: a moderate change
+#: (4:3 -> 1:1) shrinks objects by about a quarter, and there nothing should be cut.
+SHRINK_TOLERANCE = 0.3
+LOST_WEIGHT = 2.0
+CUT_WEIGHT = 0.1
+#: Cut fractions tried besides none: the most allowed and this many fractions of it.
+CANDIDATES = (1.0, 0.5)
+#: Warp-only scores below this are kept without trying a crop (moderate changes).
+GOOD_ENOUGH = 0.03
+
+
+def check_crop(crop: str | float | None) -> str | float:
+    """``"none"``, ``"auto"`` or a number in [0, 0.5].
+
+    Raises
+    ------
+    ValueError
+        Naming ``crop``, for anything else (a negative, over 0.5, NaN, another string).
+    """
+    if crop is None:
+        return "none"
+    if isinstance(crop, str):
+        text = crop.strip().lower()
+        if text in ("none", "auto"):
+            return text
+        try:
+            crop = float(text)
+        except ValueError:
+            raise ValueError(
+                f"crop must be 'none', 'auto' or a number in [0, {MAX_CUT:g}], got {crop!r}"
+            ) from None
+    if isinstance(crop, bool) or not isinstance(crop, int | float | np.integer | np.floating):
+        raise ValueError(f"crop must be 'none', 'auto' or a number, got {type(crop).__name__}")
+    value = float(crop)
+    if not (math.isfinite(value) and 0.0 <= value <= MAX_CUT):
+        raise ValueError(f"crop must be in [0, {MAX_CUT:g}], got {crop!r}")
+    return value
+
+
+def cut_fractions(crop: str | float, source_length: float, target_length: float) -> NDArray:
+    """The cut fractions ``k`` of the source's squeezed axis to try besides none: the most
+    allowed and half of it, at most what leaves the target's length at the kept axis'
+    scale (cutting more would have to enlarge)."""
+    most = AUTO_MAX_CUT if crop == "auto" else 0.0 if crop == "none" else float(crop)
+    most = min(most, max(0.0, 1.0 - target_length / source_length))
+    if most <= 1e-9:
+        return np.zeros(0)
+    return most * np.asarray(CANDIDATES)
+
+
+def source_window(
+    column_importance: NDArray[np.float64],
+    column_solid: NDArray[np.bool_],
+    keep: int,
+    margin: int,
+) -> tuple[int, float] | None:
+    """The run of ``keep`` source columns (or rows) that loses the least importance
+    without a cut within ``margin`` of a solid one.
+
+    Parameters
+    ----------
+    column_importance : (L,) float array
+        Importance summed over each column (non-negative).
+    column_solid : (L,) bool array
+        Columns holding a pixel of an object or of a protected region.
+    keep : int
+        Columns kept, in [1, L].
+    margin : int
+        Columns on each side of a cut that must not be solid.
+
+    Returns
+    -------
+    (start, lost) or None
+        The first kept column and the fraction of the importance outside; None when
+        every position cuts through something solid. Ties go to the centre.
+    """
+    length = column_importance.size
+    cumulative = np.concatenate([[0.0], np.cumsum(column_importance)])
+    total = float(cumulative[-1])
+    starts = np.arange(length - keep + 1)
+    lost = (total - (cumulative[starts + keep] - cumulative[starts])) / max(total, 1e-300)
+    solid = np.concatenate([[0], np.cumsum(column_solid)])
+
+    def clear(line: NDArray[np.intp]) -> NDArray[np.bool_]:
+        low, high = np.clip(line - margin, 0, length), np.clip(line + margin, 0, length)
+        return (solid[high] - solid[low]) == 0
+
+    allowed = ((starts == 0) | clear(starts)) & ((starts + keep == length) | clear(starts + keep))
+    if not allowed.any():
+        return None
+    best = np.flatnonzero(allowed & (lost <= lost[allowed].min() + 1e-9))
+    start = int(best[np.argmin(np.abs(best - (length - keep) / 2))])
+    return start, float(lost[start])
+
+
+def warp_score(mesh: Mesh, deformed: NDArray[np.complex128],
+               importance: NDArray[np.float64], scale: float) -> float:
+    """Distortion plus shrinking of the important faces of a solution (module notes).
+
+    Parameters
+    ----------
+    mesh : Mesh
+    deformed : (V,) complex array
+    importance : (F,) float array
+        Per-face importance in [0, 1].
+    scale : float
+        Output over input along the kept axis: the scale of an undistorted object.
+    """
+    weight = importance * mesh.face_area * mesh.inside_fraction
+    distortion = face_distortion(mesh, deformed)
+    finite = np.isfinite(distortion) & (weight > 0)
+    if not finite.any():
+        return 0.0
+    w = weight[finite]
+    mean_distortion = float(np.sum(w * (distortion[finite] - 1.0)) / w.sum())
+    area_ratio = np.abs(_signed_areas(deformed[mesh.faces[finite]])) / (
+        mesh.face_area * scale * scale)
+    shrinking = float(np.sum(w * np.clip(1.0 - SHRINK_TOLERANCE - area_ratio, 0.0, 1.0))
+                      / w.sum())
+    return mean_distortion + SHRINK_WEIGHT * shrinking
+
+
+def _signed_areas(polygons: NDArray[np.complex128]) -> NDArray[np.float64]:
+    following = np.roll(polygons, -1, axis=1)
+    return 0.5 * np.imag(np.conj(polygons) * following).sum(axis=1)

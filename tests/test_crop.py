@@ -1,0 +1,139 @@
+"""Crop and warp together (retarget.crop): the window choice, the linearity it relies on,
+and the crop parameter at the library's boundary."""
+
+import importlib.util
+import pathlib
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from retarget import retarget
+from retarget.crop import (
+    SHRINK_TOLERANCE,
+    SHRINK_WEIGHT,
+    check_crop,
+    cut_fractions,
+    source_window,
+    warp_score,
+)
+from retarget.mesh import regular_mesh
+
+_BENCH = pathlib.Path(__file__).resolve().parents[1] / "bench" / "objects.py"
+_spec = importlib.util.spec_from_file_location("bench_objects", _BENCH)
+objects = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = objects
+_spec.loader.exec_module(objects)
+
+
+def test_source_window_never_cuts_through_an_object():
+    """Objects at random places: the window keeps each whole or drops it, keeps one that
+    fits, and loses the least importance among the windows that cut nothing."""
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        length, keep, margin = 300, int(rng.integers(120, 280)), 4
+        importance = rng.random(length) * 0.05
+        solid = np.zeros(length, bool)
+        start = int(rng.integers(0, length - 40))
+        width = int(rng.integers(10, 40))
+        solid[start:start + width] = True
+        importance[solid] = 1.0
+        found = source_window(importance, solid, keep, margin)
+        assert found is not None  # cutting at the image's ends is always possible
+        first, lost = found
+        for line in (first, first + keep):
+            if 0 < line < length:
+                assert not solid[max(0, line - margin):line + margin].any()
+        if width + 2 * margin < keep:
+            assert solid[first:first + keep].sum() == width  # the object is kept
+        total = importance.sum()
+        assert lost == pytest.approx(1 - importance[first:first + keep].sum() / total)
+
+
+def test_source_window_refuses_when_every_cut_goes_through_an_object():
+    solid = np.ones(100, bool)
+    assert source_window(np.ones(100), solid, 60, 2) is None
+    assert source_window(np.ones(100), solid, 100, 2) == (0, 0.0)
+
+
+def test_source_window_ties_go_to_the_centre():
+    assert source_window(np.ones(100), np.zeros(100, bool), 60, 2)[0] == 20
+
+
+def test_warp_score_is_zero_for_a_similarity_and_counts_shrinking():
+    mesh = regular_mesh("hexagon", 120.0, 90.0, 10.0)
+    importance = np.ones(mesh.faces.shape[0])
+    rotated = mesh.vertices * np.exp(0.3j) + 5
+    assert warp_score(mesh, rotated, importance, 1.0) == pytest.approx(0, abs=1e-12)
+    # Shrinking within the tolerance is free; beyond it costs SHRINK_WEIGHT per unit.
+    assert warp_score(mesh, mesh.vertices * np.sqrt(0.8), importance, 1.0) == pytest.approx(
+        0, abs=1e-12)
+    half = warp_score(mesh, mesh.vertices * np.sqrt(0.5), importance, 1.0)
+    assert half == pytest.approx(SHRINK_WEIGHT * (1 - SHRINK_TOLERANCE - 0.5))
+    stretched = mesh.vertices.real * 0.5 + 1j * mesh.vertices.imag
+    assert warp_score(mesh, stretched, importance, 1.0) > 0.9  # sigma ratio 2
+
+
+def test_uniform_importance_is_cropped_symmetrically_or_not_at_all():
+    image = np.random.default_rng(2).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    for crop in (0.3, "auto"):
+        result = retarget(image, aspect="9:16", importance_map=np.ones((24, 32)),
+                          importance_mode="replace", crop=crop)
+        x0, y0, x1, y1 = result.crop_window
+        assert (y0, y1) == (0.0, 240.0) and x1 - x0 == pytest.approx(135.0)
+        if result.diagnostics["crop"] > 0:
+            start, stop = result.diagnostics["crop_source"]
+            assert abs(start - (320 - stop)) <= 1
+        else:
+            assert (x0, x1) == (0.0, 135.0)
+
+
+def test_crop_none_is_the_warp_alone():
+    width, height = objects.input_shape("16:9", 320)
+    scene = next(objects.scenes(width, height))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = retarget(scene.image, aspect="9:16", crop="none")
+    assert result.crop_window == (0.0, 0.0, 101.0, 180.0)
+    assert result.importance_lost == 0.0 and result.diagnostics["crop"] == 0.0
+
+
+@pytest.mark.parametrize(("source", "target"), [("16:9", "9:16"), ("1:1", "16:9")])
+def test_auto_crop_keeps_objects_whole_and_large(source, target):
+    width, height = objects.input_shape(source, 320)
+    scene = next(s for s in objects.scenes(width, height) if s.name == "disk/brick")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        warp = objects.evaluate(scene, target, "auto", crop="none")
+        both = objects.evaluate(scene, target, "auto", crop="auto")
+        result = retarget(scene.image, aspect=target, crop="auto")
+    labels = objects.warped_labels(result, objects.label_image(scene))
+    assert labels.any()
+    assert not (labels[0].any() or labels[-1].any() or labels[:, 0].any()
+                or labels[:, -1].any())  # whole: it touches no side of the output
+    assert both.area_kept[0] >= 0.55 and both.area_kept[0] > warp.area_kept[0] + 0.05
+    assert both.changes[0] < 1.03
+    assert result.importance_lost < 0.1
+
+
+def test_cut_fractions():
+    assert cut_fractions("none", 640, 360).size == 0
+    assert cut_fractions(0.2, 640, 360).max() == pytest.approx(0.2)
+    assert cut_fractions("auto", 640, 600).max() == pytest.approx(1 - 600 / 640)
+    assert cut_fractions("auto", 640, 640).size == 0
+
+
+@pytest.mark.parametrize("bad", [-0.1, 0.6, float("nan"), "some", True, [0.1]])
+def test_bad_crop_values_name_the_parameter(bad):
+    with pytest.raises(ValueError, match="crop"):
+        check_crop(bad)
+    with pytest.raises(ValueError, match="crop"):
+        retarget(np.zeros((40, 60, 3), np.uint8), aspect="1:1", crop=bad)
+
+
+@pytest.mark.parametrize(("given", "meant"), [("none", "none"), (" AUTO ", "auto"),
+                                              ("0.25", 0.25), (0, 0.0), (0.5, 0.5),
+                                              (None, "none")])
+def test_good_crop_values(given, meant):
+    assert check_crop(given) == meant
