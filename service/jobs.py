@@ -215,6 +215,8 @@ def run_retarget(job: RetargetJob) -> JobResult:
         "timings": {name: round(seconds * 1000.0, 3) for name, seconds in timings.items()},
         "diagnostics": {name: _finite(value) for name, value in result.diagnostics.items()
                         if isinstance(value, int | float)},
+        "crop_window": [float(v) for v in result.crop_window],
+        "importance_lost": float(result.importance_lost),
         "mesh": {
             "kind": result.mesh.kind,
             "edge": float(result.mesh.edge),

@@ -47,6 +47,13 @@ IMPORTANCE_DESCRIPTION = (
 )
 
 
+CROP_DESCRIPTION = (
+    "Cut unimportant margins where the content cannot fit: auto (only where it measures "
+    "better than the warp alone), none, or the most of the squeezed side that may be cut, "
+    "0 to 0.5."
+)
+
+
 class Boundary(StrEnum):
     """Boundary constraint: vertices slide along the target's sides, or are stretched."""
 
@@ -123,6 +130,12 @@ class RetargetJSON(BaseModel):
         "solve, render, pipeline (the library call), encode and work (all of the job). The "
         "wait for a worker is in the Server-Timing and X-Retarget-Timings headers (queue).")
     diagnostics: dict[str, float | None] = Field(..., description="The library's diagnostics.")
+    crop_window: list[float] = Field(
+        ..., min_length=4, max_length=4,
+        description="The output's rectangle (x0, y0, x1, y1) in output coordinates before "
+        "cutting; (0, 0, width, height) when nothing was cut.")
+    importance_lost: float = Field(
+        ..., description="Fraction of the importance cut away with the margins, in [0, 1].")
     mesh: MeshJSON
 
 

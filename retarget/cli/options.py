@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from retarget.coordinates import FAMILIES
+from retarget.crop import check_crop
 from retarget.imageio import FORMATS
 from retarget.importance import IMPORTANCE_METHODS, parse_importance_method
 from retarget.mesh import MESH_KINDS
@@ -76,6 +77,7 @@ class RetargetOptions:
     cell: float | None = None
     boundary: str = "sliding"
     importance: str = "auto"
+    crop: str = "auto"
     protect: str | None = None
     format: str | None = None
     quality: int | None = None
@@ -86,7 +88,7 @@ class RetargetOptions:
         return cls(
             aspect=args.aspect, size=args.size, mesh=args.mesh, coordinates=args.coordinates,
             cell=args.cell, boundary=args.boundary, importance=args.importance,
-            protect=args.protect, format=args.format, quality=args.quality,
+            crop=args.crop, protect=args.protect, format=args.format, quality=args.quality,
         )
 
     @property
@@ -102,6 +104,7 @@ class RetargetOptions:
             "aspect": self.aspect, "size": self.size, "mesh": self.mesh,
             "coordinates": self.coordinates, "cell": self.cell, "boundary": self.boundary,
             "importance": parse_importance_method(self.importance),
+            "crop": check_crop(self.crop),
         }
 
     def quality_for(self, fmt: str) -> int | None:
@@ -116,7 +119,7 @@ class RetargetOptions:
         else:
             fields["aspect"] = str(self.aspect)
         fields.update(mesh=self.mesh, coordinates=self.coordinates, boundary=self.boundary,
-                      importance=self.importance, format=fmt)
+                      importance=self.importance, crop=self.crop, format=fmt)
         if self.cell is not None:
             fields["cell"] = repr(float(self.cell))
         quality = self.quality_for(fmt)
@@ -177,6 +180,14 @@ def _format(text: str) -> str:
     return fmt
 
 
+def _crop(text: str) -> str:
+    try:
+        check_crop(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text.strip().lower()
+
+
 def _importance(text: str) -> str:
     try:
         parse_importance_method(text)
@@ -219,6 +230,12 @@ def add_retarget_arguments(parser: argparse.ArgumentParser) -> None:
         "blend before it: contrast, edges, fine-grained), none, one of "
         f"{', '.join(IMPORTANCE_METHODS)}, or a blend like 'contrast:0.7,edges:0.3' "
         "(default: %(default)s)",
+    )
+    method.add_argument(
+        "--crop", type=_crop, default="auto", metavar="CROP",
+        help="cut unimportant margins where the content cannot fit: auto (only where it "
+        "measures better), none (the warp alone) or the most of the squeezed side that may "
+        "be cut, 0 to 0.5 (default: %(default)s)",
     )
     method.add_argument("--protect", metavar="MASK",
                         help="image whose non-zero pixels mark regions to keep undistorted "

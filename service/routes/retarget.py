@@ -7,10 +7,12 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.responses import Response
 
+from retarget.crop import check_crop
 from retarget.pipeline import MAX_SIDE, parse_aspect
 
 from ..jobs import RetargetJob, run_retarget
 from ..schemas import (
+    CROP_DESCRIPTION,
     DEFAULT_COORDINATES,
     DEFAULT_MESH,
     IMAGE_MEDIA_TYPES,
@@ -92,6 +94,7 @@ async def retarget_image(
     boundary: Annotated[Boundary, Form(description="Boundary constraint.")] = Boundary.sliding,
     importance: Annotated[str, Form(max_length=200,
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
+    crop: Annotated[str, Form(max_length=16, description=CROP_DESCRIPTION)] = "auto",
     importance_mode: Annotated[ImportanceMode, Form(
         description="Combine a user map / mask with the automatic map, or use it alone.")] = (
         ImportanceMode.add),
@@ -109,6 +112,7 @@ async def retarget_image(
     options: dict[str, object] = {
         "mesh": mesh.value, "coordinates": coordinates.value, "boundary": boundary.value,
         "importance": importance_option(importance), "importance_mode": importance_mode.value,
+        "crop": check_crop(crop),  # the library's message (422), before a worker is taken
     }
     if cell is not None:
         options["cell"] = cell
