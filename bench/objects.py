@@ -266,9 +266,9 @@ def main() -> None:
     methods = [*args.methods.split(","), "oracle", "resize"]
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print("proportion change per object (factor >= 1; 1 = unchanged), importance contrast "
-          "(mean inside / mean outside)")
-    header = "".join(f"{m:>16}" for m in methods)
+    print("proportion change per object (factor >= 1; 1 = unchanged) and, in brackets, the "
+          "importance contrast (mean inside / mean outside); the warp alone (crop='none')")
+    header = "".join(f"{m:>22}" for m in methods)
     print(f"{'scene':<22}{'case':<12}{header}")
     worst: dict[str, float] = dict.fromkeys(methods, 1.0)
     worst_single: dict[str, float] = dict.fromkeys(methods, 1.0)
@@ -289,20 +289,20 @@ def main() -> None:
                 if np.isfinite(o.contrast):
                     lowest_contrast[m] = min(lowest_contrast[m], o.contrast)
                 shown = "/".join(f"{c:.3f}" for c in o.changes)
-                contrast = f" {o.contrast:4.1f}" if np.isfinite(o.contrast) else ""
+                contrast = f" ({o.contrast:.1f})" if np.isfinite(o.contrast) else ""
                 cells.append(f"{shown}{contrast}")
-            row = "".join(f"{c:>16}" for c in cells)
+            row = "".join(f"{c:>22}" for c in cells)
             print(f"{scene.name:<22}{source + '->' + target:<12}{row}")
             if source == "4:3" and target == "1:1":
                 cv2.imwrite(str(out / f"{scene.name.replace('/', '_')}.png"),
                             cv2.cvtColor(scene.image, cv2.COLOR_RGB2BGR))
     print()
-    print(f"{'summary':<34}" + "".join(f"{m:>16}" for m in methods))
-    print(f"{'worst single object':<34}" + "".join(f"{worst_single[m]:16.3f}" for m in methods))
-    print(f"{'worst of any scene':<34}" + "".join(f"{worst[m]:16.3f}" for m in methods))
-    print(f"{'most beyond the oracle':<34}" + "".join(f"{beyond_oracle[m]:16.3f}"
+    print(f"{'summary':<34}" + "".join(f"{m:>22}" for m in methods))
+    print(f"{'worst single object':<34}" + "".join(f"{worst_single[m]:22.3f}" for m in methods))
+    print(f"{'worst of any scene':<34}" + "".join(f"{worst[m]:22.3f}" for m in methods))
+    print(f"{'most beyond the oracle':<34}" + "".join(f"{beyond_oracle[m]:22.3f}"
                                                   for m in methods))
-    print(f"{'lowest contrast':<34}" + "".join(f"{lowest_contrast[m]:16.1f}" for m in methods))
+    print(f"{'lowest contrast':<34}" + "".join(f"{lowest_contrast[m]:22.1f}" for m in methods))
     print(f"targets: single <= {SINGLE_OBJECT_TARGET}, scenes <= {SCENE_TARGET}, oracle + "
           f"{ORACLE_MARGIN}, contrast >= {CONTRAST_TARGET}; scene images in {out}/")
 
