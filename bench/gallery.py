@@ -29,7 +29,7 @@ import seam_carving
 from objects import input_shape, label_image, proportion_change, scenes, warped_labels
 from skimage import data
 
-from retarget import draw_mesh, retarget
+from retarget import RetargetResult, draw_mesh, retarget
 from retarget.pipeline import target_size
 
 # (name, source of the image, target aspect); a scene is named "scene:<name>@<aspect>".
@@ -107,7 +107,7 @@ def save(path: pathlib.Path, image: np.ndarray, quality: int) -> None:
 
 
 def gallery_row(image: np.ndarray, aspect: str, max_width: int
-                ) -> tuple[np.ndarray, dict[str, float], dict]:
+                ) -> tuple[np.ndarray, dict[str, float], dict[str, RetargetResult]]:
     """The five panels of one case, the seconds each method took and our two results."""
     size = target_size(image.shape[1], image.shape[0], aspect=aspect)
     seconds: dict[str, float] = {}
@@ -119,7 +119,7 @@ def gallery_row(image: np.ndarray, aspect: str, max_width: int
     outputs.append(seam_carving.resize(image, size, energy_mode="backward",
                                        order="width-first", keep_mask=None))
     seconds["seam carving"] = time.perf_counter() - start
-    results = {}
+    results: dict[str, RetargetResult] = {}
     for name, crop in (("warp", "none"), ("crop + warp", "auto")):
         start = time.perf_counter()
         results[name] = retarget(image, aspect=aspect, crop=crop)
@@ -128,7 +128,8 @@ def gallery_row(image: np.ndarray, aspect: str, max_width: int
     return row(outputs, CAPTIONS, max_width), seconds, results
 
 
-def object_figures(labels: np.ndarray, results: dict, size: tuple[int, int]) -> str:
+def object_figures(labels: np.ndarray, results: dict[str, RetargetResult],
+                   size: tuple[int, int]) -> str:
     """Per method, each object's proportion change and area kept (as bench/crop.py)."""
     after = {"resize": cv2.resize(labels, size, interpolation=cv2.INTER_NEAREST)}
     after |= {name: warped_labels(result, labels) for name, result in results.items()}
@@ -146,10 +147,10 @@ def method_figure(max_width: int) -> np.ndarray:
     image = data.chelsea()
     result = retarget(image, aspect="1:1")
     half = 0.5 + 0.5j  # area coordinates -> pixel centres, as draw_mesh expects
-    # The mesh covers the kept window only when retarget crops; it is drawn where it lies.
+    # When retarget crops, the mesh covers the kept window only (in input coordinates).
     source = draw_mesh(image, result.mesh.vertices - half, result.mesh.faces)
     heat = cv2.applyColorMap(
-        (cv2.resize(result.importance, image.shape[1::-1]) * 255).astype(np.uint8),
+        (np.clip(cv2.resize(result.importance, image.shape[1::-1]), 0, 1) * 255).astype(np.uint8),
         cv2.COLORMAP_INFERNO)[..., ::-1]
     output = draw_mesh(result.image, result.deformed - half, result.mesh.faces)
     return row([source, heat, output],
