@@ -49,6 +49,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer
+
 __all__ = [
     "FAMILIES",
     "barycentric_coordinates",
@@ -91,8 +93,7 @@ def regular_polygon(n: int) -> ComplexArray:
     polygon : (n,) complex array
         ``exp(2 pi i k / n)`` for k = 0..n-1, counter-clockwise (positive area).
     """
-    if not isinstance(n, int | np.integer) or n < 3:
-        raise ValueError(f"n must be an integer >= 3, got {n!r}")
+    n = check_integer(n, "n", minimum=3)
     polygon = np.exp(2j * np.pi * np.arange(n) / n)
     # Snap the values that are exact in closed form (1, i, -1, ...) so symmetric
     # constructions stay symmetric to the last bit.

@@ -30,6 +30,7 @@ from functools import cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer
 from retarget.coordinates import (
     FAMILIES,
     barycentric_coordinates,
@@ -114,13 +115,12 @@ def polygon_conformal_matrix(
     if coordinates not in FAMILIES or coordinates == "harmonic":
         allowed = tuple(f for f in FAMILIES if f != "harmonic")
         raise ValueError(f"coordinates must be one of {allowed}, got {coordinates!r}")
-    if not isinstance(order, int | np.integer) or order < 2:
-        raise ValueError(f"order must be an integer >= 2, got {order!r}")
+    order = check_integer(order, "order", minimum=2)
     poly = np.asarray(polygon, dtype=np.complex128)
     barycentric_coordinates(poly, poly[:1], coordinates)  # validates the polygon
     if coordinates == "triangulated":
         return _triangulated_matrix(poly)
-    return _quadrature_matrix(poly, coordinates, int(order))
+    return _quadrature_matrix(poly, coordinates, order)
 
 
 def spectral_matrix(n: int, eigenvalues: ArrayLike) -> ComplexMatrix:
@@ -145,8 +145,7 @@ def spectral_matrix(n: int, eigenvalues: ArrayLike) -> ComplexMatrix:
     -------
     matrix : (n, n) complex128 array
     """
-    if not isinstance(n, int | np.integer) or n < 3:
-        raise ValueError(f"n must be an integer >= 3, got {n!r}")
+    n = check_integer(n, "n", minimum=3)
     lam = np.asarray(eigenvalues, dtype=np.float64)
     if lam.shape != (n - 2,):
         raise ValueError(f"eigenvalues must have n - 2 = {n - 2} entries, got shape {lam.shape}")

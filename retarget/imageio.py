@@ -89,6 +89,8 @@ from PIL import (
     WebPImagePlugin,
 )
 
+from retarget.images import check_image
+
 __all__ = [
     "FORMATS",
     "CorruptImageError",
@@ -835,26 +837,9 @@ def _orient(pixels: np.ndarray, orientation: int) -> np.ndarray:
 
 
 def _validated_image(image: object) -> np.ndarray:
-    if not isinstance(image, np.ndarray):
-        raise ValueError(f"image must be a numpy array, not {type(image).__name__}")
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (1, 3, 4)):
-        raise ValueError(
-            f"image must have shape (rows, cols) or (rows, cols, 1 | 3 | 4), got {image.shape}"
-        )
-    if image.shape[0] == 0 or image.shape[1] == 0:
-        raise ValueError(f"image is empty: shape {image.shape}")
-    if image.dtype == np.uint8 or image.dtype == np.uint16:
-        return image
-    if np.issubdtype(image.dtype, np.floating):
-        if not np.isfinite(image).all():
-            raise ValueError("image holds NaN or infinite values")
-        low, high = float(image.min()), float(image.max())
-        if low < 0.0 or high > 1.0:
-            raise ValueError(
-                f"floating-point image values must lie in [0, 1], got [{low:g}, {high:g}]"
-            )
-        return image
-    raise ValueError(f"image dtype must be uint8, uint16 or floating point, not {image.dtype}")
+    # The library's image policy, widened for encoding: 1 x 1 and any floating dtype,
+    # whose values are scaled by 255 and so must lie in [0, 1].
+    return check_image(image, min_size=1, any_float=True, unit_range=True)  # type: ignore[arg-type]
 
 
 def _validated_quality(quality: object, fmt: str) -> int | None:

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer
 from retarget.coordinates import (
     FAMILIES,
     THREE_POINT_EXPONENT,
@@ -149,7 +150,7 @@ def invert_barycentric(
     if coordinates not in FAMILIES:
         raise ValueError(f"coordinates must be one of {FAMILIES}, got {coordinates!r}")
     tol = _check_tol(tol)
-    max_iter = _check_max_iter(max_iter)
+    max_iter = check_integer(max_iter, "max_iter")
     w = _complex_array(points, "points")
     if w.ndim != 1:
         raise ValueError(f"points must be one-dimensional, got shape {w.shape}")
@@ -458,12 +459,6 @@ def _check_tol(tol: float) -> float:
     if not (np.isfinite(value) and value > 0):
         raise ValueError(f"tol must be a positive finite number, got {tol!r}")
     return value
-
-
-def _check_max_iter(max_iter: int) -> int:
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-    return int(max_iter)
 
 
 def _complex_array(values: ArrayLike, name: str) -> ComplexArray:

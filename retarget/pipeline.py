@@ -31,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer
 from retarget.constraints import Constraints, sliding_border, stretched_boundary
 from retarget.coordinates import FAMILIES, signed_area
 from retarget.energy import conformal_energy_matrix
@@ -198,10 +199,7 @@ def retarget(
     if boundary not in ("sliding", "fixed"):
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
-    if threads is not None and (
-        isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1
-    ):
-        raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+    threads = check_integer(threads, "threads", optional=True)
     timings: dict[str, float] = {}
 
     map_side = int(max(256, math.ceil(MAP_PIXELS_PER_CELL * max(rows, cols) / edge)))

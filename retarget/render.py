@@ -89,7 +89,9 @@ import numpy as np
 import scipy.ndimage as ndi
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer, is_integer
 from retarget.coordinates import FAMILIES, signed_area
+from retarget.images import check_image
 from retarget.invert import _coordinates, _newton, _strictly_convex, reverse_map
 from retarget.mesh import Mesh
 
@@ -109,7 +111,6 @@ INTERPOLATIONS: dict[str, int] = {
     "bicubic": cv2.INTER_CUBIC,
 }
 ACCURACIES: tuple[str, ...] = ("fast", "exact")
-IMAGE_DTYPES: tuple[type, ...] = (np.uint8, np.uint16, np.float32)
 #: Families rendered by the compiled engine (:mod:`retarget._raster`).
 COMPILED_FAMILIES: tuple[str, ...] = ("triangulated", "wachspress", "mean_value", "laplace")
 #: Default inversion tolerance of ``"fast"`` and ``"exact"`` (output pixels).
@@ -180,9 +181,10 @@ def render(
 
     Parameters
     ----------
-    image : (H, W), (H, W, 3) or (H, W, 4) array of uint8, uint16 or float32
-        Source image, gray, RGB or RGBA (alpha is warped like any channel); pixel
-        ``(r, c)`` is the point ``c + i r`` of the mesh's plane.
+    image : (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array of uint8, uint16 or float32
+        Source image, gray, RGB or RGBA (alpha is warped like any channel), finite
+        (:mod:`retarget.images`); pixel ``(r, c)`` is the point ``c + i r`` of the mesh's
+        plane.
     mesh : Mesh
         Source mesh, vertices in source pixel coordinates.
     deformed : (V,) complex array
@@ -218,7 +220,7 @@ def render(
     Raises
     ------
     ValueError
-        Naming the parameter: ``image`` (shape, dtype), ``mesh``, ``deformed`` (not
+        Naming the parameter: ``image`` (shape, dtype, NaN), ``mesh``, ``deformed`` (not
         finite, or not one position per mesh vertex), ``output_shape``,
         ``coordinates``, ``interpolation``, ``accuracy``, ``lattice_step``, ``tol``,
         ``max_iter``, ``threads``.
@@ -248,11 +250,8 @@ def warm_up() -> float:
     mesh = regular_mesh("hexagon", 12.0, 10.0, 4.0)
     image = np.zeros((10, 12), dtype=np.uint8)
     deformed = mesh.vertices * 0.9
-    for family in ("mean_value", "triangulated"):  # one kernel; both code paths
-        _render_checked(
-            image, mesh, deformed, (9, 11), family, "bilinear", "fast", 4, None, 50, 1,
-            engine="compiled",
-        )
+    for family in ("mean_value", "triangulated"):  # one kernel (compiled); both code paths
+        render(image, mesh, deformed, (9, 11), family, lattice_step=4, threads=1)
     from retarget.importance import fine_grained_saliency
 
     fine_grained_saliency(image)
@@ -275,7 +274,8 @@ def _render_checked(
     engine: str,
 ) -> RenderResult:
     """:func:`render` with the engine chosen: ``"auto"``, ``"compiled"`` or ``"numpy"``."""
-    source = _check_image(image)
+    # 1 x 1 is a valid source; a (rows, cols, 1) image keeps its channel axis.
+    source = np.ascontiguousarray(check_image(image, min_size=1, squeeze=False))
     if not isinstance(mesh, Mesh):
         raise ValueError(f"mesh must be a retarget.mesh.Mesh, got {type(mesh).__name__}")
     moved = _check_deformed(deformed, mesh)
@@ -288,12 +288,7 @@ def _render_checked(
         )
     if accuracy not in ACCURACIES:
         raise ValueError(f"accuracy must be one of {ACCURACIES}, got {accuracy!r}")
-    if (
-        isinstance(lattice_step, bool)
-        or not isinstance(lattice_step, int | np.integer)
-        or not 2 <= lattice_step <= 64
-    ):
-        raise ValueError(f"lattice_step must be an integer in [2, 64], got {lattice_step!r}")
+    lattice_step = check_integer(lattice_step, "lattice_step", minimum=2, maximum=64)
     if tol is None:
         tol = FAST_TOLERANCE if accuracy == "fast" else EXACT_TOLERANCE
     if not (
@@ -303,30 +298,25 @@ def _render_checked(
         and tol > 0
     ):
         raise ValueError(f"tol must be a positive finite number, got {tol!r}")
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-    if threads is not None and (
-        isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1
-    ):
-        raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+    max_iter = check_integer(max_iter, "max_iter")
+    threads = check_integer(threads, "threads", optional=True)
     if engine == "auto":
         engine = "compiled" if coordinates in COMPILED_FAMILIES else "numpy"
     if engine == "compiled" and coordinates not in COMPILED_FAMILIES:
         raise ValueError(f"the compiled engine renders {COMPILED_FAMILIES}, not {coordinates!r}")
 
-    count = int(threads) if threads is not None else (os.cpu_count() or 1)
+    count = threads if threads is not None else (os.cpu_count() or 1)
     previous_threads = cv2.getNumThreads()
     cv2.setNumThreads(count)
     try:
         if engine == "compiled":
             return _render_compiled(
                 source, mesh, moved, rows, cols, coordinates, INTERPOLATIONS[interpolation],
-                float(tol), int(max_iter), int(lattice_step) if accuracy == "fast" else 0,
-                count,
+                float(tol), max_iter, lattice_step if accuracy == "fast" else 0, count,
             )
         return _render(
             source, mesh, moved, rows, cols, coordinates, INTERPOLATIONS[interpolation],
-            accuracy, int(lattice_step), float(tol), int(max_iter),
+            accuracy, lattice_step, float(tol), max_iter,
         )
     finally:
         cv2.setNumThreads(previous_threads)
@@ -344,7 +334,7 @@ def draw_mesh(
 
     Parameters
     ----------
-    image : (H, W), (H, W, 3) or (H, W, 4) array of uint8, uint16 or float32
+    image : (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array of uint8, uint16 or float32
     vertices : (V,) complex array
         Vertex positions in the image's pixel coordinates (``x + iy``, y down).
     faces : (F, n) int array
@@ -361,7 +351,7 @@ def draw_mesh(
         Same shape and dtype as ``image``; all polygons drawn in one
         :func:`cv2.polylines` call, anti-aliased for uint8.
     """
-    canvas = _check_image(image).copy()
+    canvas = check_image(image, min_size=1, squeeze=False).copy()
     points = np.asarray(vertices)
     if not np.issubdtype(points.dtype, np.number) or points.ndim != 1:
         raise ValueError("vertices must be a one-dimensional complex array")
@@ -376,8 +366,7 @@ def draw_mesh(
         or (polygons.size and (polygons.min() < 0 or polygons.max() >= points.size))
     ):
         raise ValueError("faces must be an (F, n) int array of vertex indices, n >= 3")
-    if isinstance(thickness, bool) or not isinstance(thickness, int | np.integer) or thickness < 1:
-        raise ValueError(f"thickness must be a positive integer, got {thickness!r}")
+    thickness = check_integer(thickness, "thickness")
     full = 1.0 if canvas.dtype == np.float32 else float(np.iinfo(canvas.dtype).max)
     channels = 1 if canvas.ndim == 2 else canvas.shape[2]
     if color is None:
@@ -388,7 +377,7 @@ def draw_mesh(
     pts = np.stack([corners.real, corners.imag], axis=-1)
     pts = np.clip(np.round(pts), -(2**30), 2**30).astype(np.int32)
     line = cv2.LINE_AA if canvas.dtype == np.uint8 else cv2.LINE_8
-    cv2.polylines(canvas, list(pts), True, colour, int(thickness), line, shift)
+    cv2.polylines(canvas, list(pts), True, colour, thickness, line, shift)
     return canvas
 
 
@@ -565,7 +554,7 @@ def _render(
     output = cv2.remap(
         image, source_map, None, interpolation, borderMode=cv2.BORDER_REPLICATE
     )
-    if image.ndim == 3 and output.ndim == 2:  # (H, W, 1) never reaches here; keep shape
+    if image.ndim == 3 and output.ndim == 2:  # cv2 drops a single channel axis
         output = output[..., None]
     return RenderResult(
         image=output,
@@ -837,20 +826,6 @@ def _fill_nearest_map(source_map: NDArray[np.float32], covered: NDArray[np.bool_
 # -------------------------------------------------------------------------- validation
 
 
-def _check_image(image: ArrayLike) -> NDArray:
-    if not isinstance(image, np.ndarray):
-        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
-    if image.dtype not in (np.dtype(t) for t in IMAGE_DTYPES):
-        raise ValueError(f"image must be uint8, uint16 or float32, got dtype {image.dtype}")
-    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4))):
-        raise ValueError(
-            f"image must have shape (H, W), (H, W, 3) or (H, W, 4), got {image.shape}"
-        )
-    if image.shape[0] < 1 or image.shape[1] < 1:
-        raise ValueError(f"image must not be empty, got shape {image.shape}")
-    return np.ascontiguousarray(image)
-
-
 def _check_deformed(deformed: ArrayLike, mesh: Mesh) -> NDArray[np.complex128]:
     moved = np.asarray(deformed)
     if not np.issubdtype(moved.dtype, np.number) or np.issubdtype(moved.dtype, np.bool_):
@@ -873,7 +848,7 @@ def _check_shape(output_shape: tuple[int, int]) -> tuple[int, int]:
     except (TypeError, ValueError):
         raise ValueError(f"output_shape must be (rows, cols), got {output_shape!r}") from None
     for size in (rows, cols):
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+        if not is_integer(size):
             raise ValueError(f"output_shape must be two positive integers, got {output_shape!r}")
     if rows * cols > 2**31 - 1 or max(rows, cols) >= 32767:
         raise ValueError(f"output_shape is too large for cv2.remap, got {output_shape!r}")
