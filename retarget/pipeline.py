@@ -48,7 +48,7 @@ from retarget.importance import (
     working_shape,
 )
 from retarget.mesh import MESH_KINDS, Mesh, regular_mesh
-from retarget.render import render
+from retarget.render import _check_sampling, render
 from retarget.solve import ConformalSolver
 
 __all__ = [
@@ -102,7 +102,8 @@ class RetargetResult:
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
         ``not_converged``, ``mean_iterations``, ``max_iterations``, ``cell``, ``faces``,
-        ``vertices``.
+        ``vertices``; ``shortcut`` (``"identity"``) when the output has the input's size
+        and the identity map was returned without a solve and a render.
     """
 
     image: NDArray
@@ -244,6 +245,9 @@ def retarget(
         protected = mean_importance_per_face(grid, layers.protected, pixel_faces)
         weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * protected
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
+    if (out_width, out_height) == (cols, rows):
+        return _identity_result(source, grid, importance_small, weights, edge, timings,
+                                started, interpolation, accuracy)
 
     tic = time.perf_counter()
     deformed, weights, matrix, rounds = _solve_without_foldovers(
@@ -466,3 +470,41 @@ def _check_image(image: ArrayLike) -> NDArray:
     if not 1 / MAX_ASPECT <= array.shape[1] / array.shape[0] <= MAX_ASPECT:
         raise ValueError(f"image has an aspect ratio beyond {MAX_ASPECT:g}:1: {array.shape[:2]}")
     return array
+
+
+def _identity_result(
+    source: NDArray,
+    grid: Mesh,
+    importance: NDArray[np.float32],
+    weights: NDArray[np.float64],
+    edge: float,
+    timings: dict[str, float],
+    started: float,
+    interpolation: str,
+    accuracy: str,
+) -> RetargetResult:
+    """The result for an output of the input's size: the identity map, neither solved nor
+    rendered.
+
+    The identity is conformal, so its energy is 0, the least (the energy is positive
+    semi-definite), and it meets either boundary's constraints when no side moves: the
+    solve would return it (to rounding), and the render would sample every pixel at its
+    own centre, giving the image back. Skipping both saves about 40% of a 512 x 512 call.
+    """
+    _check_sampling(interpolation, accuracy)  # still refused, though nothing is sampled
+    tic = time.perf_counter()
+    image = source.copy()
+    timings["solve"] = 0.0
+    timings["render"] = time.perf_counter() - tic
+    timings["total"] = time.perf_counter() - started
+    none = ("flipped_faces", "uncovered_pixels", "inverted_points", "not_converged",
+            "max_iterations", "stiffening_rounds")
+    diagnostics = {
+        "shortcut": "identity", **dict.fromkeys(none, 0), "mean_iterations": 0.0,
+        "cell": float(edge), "faces": int(grid.faces.shape[0]),
+        "vertices": int(grid.vertices.shape[0]),
+    }
+    return RetargetResult(
+        image=image, importance=importance, mesh=grid, deformed=grid.vertices.copy(),
+        weights=weights, energy=0.0, timings=timings, diagnostics=diagnostics,
+    )

@@ -282,12 +282,7 @@ def _render_checked(
     rows, cols = _check_shape(output_shape)
     if coordinates not in FAMILIES:
         raise ValueError(f"coordinates must be one of {FAMILIES}, got {coordinates!r}")
-    if interpolation not in INTERPOLATIONS:
-        raise ValueError(
-            f"interpolation must be one of {tuple(INTERPOLATIONS)}, got {interpolation!r}"
-        )
-    if accuracy not in ACCURACIES:
-        raise ValueError(f"accuracy must be one of {ACCURACIES}, got {accuracy!r}")
+    _check_sampling(interpolation, accuracy)
     lattice_step = check_integer(lattice_step, "lattice_step", minimum=2, maximum=64)
     if tol is None:
         tol = FAST_TOLERANCE if accuracy == "fast" else EXACT_TOLERANCE
@@ -824,6 +819,17 @@ def _fill_nearest_map(source_map: NDArray[np.float32], covered: NDArray[np.bool_
 
 
 # -------------------------------------------------------------------------- validation
+
+
+def _check_sampling(interpolation: str, accuracy: str) -> None:
+    """The options :func:`retarget.pipeline.retarget` passes on unchecked (also when it
+    skips the render)."""
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(
+            f"interpolation must be one of {tuple(INTERPOLATIONS)}, got {interpolation!r}"
+        )
+    if accuracy not in ACCURACIES:
+        raise ValueError(f"accuracy must be one of {ACCURACIES}, got {accuracy!r}")
 
 
 def _check_deformed(deformed: ArrayLike, mesh: Mesh) -> NDArray[np.complex128]:
