@@ -386,19 +386,25 @@ def render_faces(
             )
 
 
-@njit(cache=True, error_model="numpy")
-def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, stats):
-    """One face: rasterise its deformed polygon, invert at each covered pixel."""
+# Rows of the deformed face's edge array (each edge from its lower to its upper endpoint).
+_LOW_X, _LOW_Y, _HIGH_Y, _SLOPE = 0, 1, 2, 3
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _face_setup(sx, sy, tx, ty):
+    """The per-face data of both kernels.
+
+    Returns ``(P, Q, edges, scx, scy, tcx, tcy, s_scale, t_scale, ymin, ymax)``: ``P``
+    the source polygon with the deformed data (the forward map), ``Q`` the deformed
+    polygon with the source data (the reverse map), ``edges`` the ``(4, n)`` rasteriser
+    data of the deformed edges (rows :data:`_LOW_X`, :data:`_LOW_Y`, :data:`_HIGH_Y`,
+    :data:`_SLOPE`), the source and deformed centroids and radii, and the deformed
+    face's extent in y.
+    """
     n = sx.shape[0]
-    rows, cols = covered.shape
-    p = family
-    P = np.empty((5, n))  # source polygon -> deformed data (the forward map)
-    Q = np.empty((5, n))  # deformed polygon -> source data (the reverse map)
-    lowx = np.empty(n)
-    lowy = np.empty(n)
-    highy = np.empty(n)
-    slope = np.empty(n)
-    cross = np.empty(n)
+    P = np.empty((5, n))
+    Q = np.empty((5, n))
+    edges = np.empty((4, n))
     scx = scy = tcx = tcy = 0.0
     ymin = math.inf
     ymax = -math.inf
@@ -421,10 +427,10 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
         if ay > by or (ay == by and ax > bx):
             ax, ay, bx, by = bx, by, ax, ay
         dy = by - ay
-        lowx[j] = ax
-        lowy[j] = ay
-        highy[j] = by
-        slope[j] = (bx - ax) / dy if dy != 0 else 0.0
+        edges[_LOW_X, j] = ax
+        edges[_LOW_Y, j] = ay
+        edges[_HIGH_Y, j] = by
+        edges[_SLOPE, j] = (bx - ax) / dy if dy != 0 else 0.0
     scx /= n
     scy /= n
     tcx /= n
@@ -433,6 +439,121 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
     for j in range(n):
         s_scale = max(s_scale, math.hypot(sx[j] - scx, sy[j] - scy))
         t_scale = max(t_scale, math.hypot(tx[j] - tcx, ty[j] - tcy))
+    return P, Q, edges, scx, scy, tcx, tcy, s_scale, t_scale, ymin, ymax
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _row_crossings(y, edges, n, cross):
+    """Write the sorted abscissae where row ``y`` crosses the edges into ``cross``.
+
+    Returns their number (even). The crossing is the expression of
+    :func:`retarget.render._inside_polygons`, operation for operation.
+    """
+    m = 0
+    for j in range(n):
+        if edges[_LOW_Y, j] <= y < edges[_HIGH_Y, j]:
+            xc = edges[_LOW_X, j] + (y - edges[_LOW_Y, j]) * edges[_SLOPE, j]
+            q = m  # insertion into the sorted crossings
+            while q > 0 and cross[q - 1] > xc:
+                cross[q] = cross[q - 1]
+                q -= 1
+            cross[q] = xc
+            m += 1
+    return m
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _newton_core(
+    P, n, p, wx, wy, zx, zy, full, fz_re, fz_im, fzb_re, fzb_im, have, tol, max_iter,
+    scale, cx, cy, trust,
+):
+    """Newton for ``f(z) = w`` from ``z`` (module notes), three-point families.
+
+    ``full``: evaluate the Jacobian at the start too; else the start is checked with the
+    values alone and the Jacobian ``(fz_re, fz_im, fzb_re, fzb_im)`` (valid if ``have``)
+    is the caller's. A start that is not finite is replaced once by the centroid
+    ``(cx, cy)``. With ``trust > 0`` a Newton step shorter than ``trust`` (source pixels)
+    is taken without evaluating its end point and reported with residual 0.
+
+    Returns ``(zx, zy, residual, steps, ex, ey, fz_re, fz_im, fzb_re, fzb_im, have)``:
+    ``(ex, ey)`` the residual ``w - f`` at the accepted point, the Jacobian the one of
+    the last full evaluation.
+    """
+    res = math.inf
+    qx, qy = zx, zy
+    trial = False  # evaluating a Newton trial point (else the start)
+    restarted = False
+    length = 1.0
+    backtracks = 0
+    steps = 0
+    dx = dy = 0.0
+    acc_ex = acc_ey = 0.0
+    while True:
+        out = _three_point_core(P, n, p, qx, qy, full)
+        if out[6] < NEAR_EDGE * scale:
+            out = _near_edge(P, n, p, qx, qy, full, scale, cx, cy)
+        ex = wx - out[0]
+        ey = wy - out[1]
+        r = math.sqrt(ex * ex + ey * ey)
+        if not trial:
+            if not math.isfinite(r):
+                if restarted:
+                    break
+                restarted = True
+                full = True
+                qx, qy = cx, cy
+                continue
+            if r > tol and not full:
+                full = True  # the same point again, with the Jacobian
+                continue
+        elif not r < res:  # also for NaN
+            backtracks += 1
+            if backtracks >= MAX_BACKTRACKS:
+                break
+            length *= 0.5
+            qx = zx + length * dx
+            qy = zy + length * dy
+            continue
+        else:
+            steps += 1
+        # Accept q.
+        zx, zy, res = qx, qy, r
+        acc_ex, acc_ey = ex, ey
+        if full:
+            fz_re, fz_im, fzb_re, fzb_im = out[2], out[3], out[4], out[5]
+            have = True
+        if res <= tol or steps >= max_iter:
+            break
+        dx, dy, ok = _inverse_step(fz_re, fz_im, fzb_re, fzb_im, ex, ey)
+        if trust > 0.0 and ok and dx * dx + dy * dy <= trust * trust:
+            zx += dx
+            zy += dy
+            res = 0.0
+            steps += 1
+            break
+        if not ok:
+            # Singular Jacobian: steepest descent of |e|^2 / 2.
+            dx = fz_re * ex + fz_im * ey + (fzb_re * ex + fzb_im * ey)
+            dy = fz_re * ey - fz_im * ex + (fzb_im * ex - fzb_re * ey)
+        trial = True
+        full = True
+        length = 1.0
+        backtracks = 0
+        qx = zx + dx
+        qy = zy + dy
+    return zx, zy, res, steps, acc_ex, acc_ey, fz_re, fz_im, fzb_re, fzb_im, have
+
+
+@njit(cache=True, error_model="numpy")
+def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, stats):
+    """One face: rasterise its deformed polygon, invert at each covered pixel."""
+    n = sx.shape[0]
+    rows, cols = covered.shape
+    p = family
+    P, Q, edges, scx, scy, tcx, tcy, s_scale, t_scale, ymin, ymax = _face_setup(
+        sx, sy, tx, ty
+    )
+    cross = np.empty(n)
     r0 = max(math.ceil(ymin), 0.0)
     r1 = min(math.floor(ymax), rows - 1.0)
     count = iter_sum = iter_max = failed = 0
@@ -448,16 +569,7 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
     zx = zy = 0.0
     for row in range(int(r0), int(r1) + 1):
         y = float(row)
-        m = 0
-        for j in range(n):
-            if lowy[j] <= y < highy[j]:
-                xc = lowx[j] + (y - lowy[j]) * slope[j]
-                q = m  # insertion into the sorted crossings
-                while q > 0 and cross[q - 1] > xc:
-                    cross[q] = cross[q - 1]
-                    q -= 1
-                cross[q] = xc
-                m += 1
+        m = _row_crossings(y, edges, n, cross)
         first_in_row = True
         for span in range(m // 2):
             c0 = max(math.ceil(cross[2 * span]), 0.0)
@@ -489,69 +601,15 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                     elif history >= 1:
                         zx, zy = z1x, z1y
                     else:
-                        # Reverse map: the mean value map of the deformed face.
-                        rev = _three_point_map(Q, n, 1, wx, wy, False, t_scale, tcx, tcy)
-                        zx, zy = rev[0], rev[1]
-                        if not (math.isfinite(zx) and math.isfinite(zy)):
-                            zx, zy = scx, scy
-                    # Newton: one evaluation site. A confident prediction (history) is
-                    # checked with values only; anything else evaluates the Jacobian.
-                    full = history < HISTORY or not have_jacobian
-                    res = math.inf
-                    qx, qy = zx, zy
-                    trial = False  # evaluating a Newton trial point (else the start)
-                    restarted = False
-                    length = 1.0
-                    backtracks = 0
-                    dx = dy = 0.0
-                    acc_ex = acc_ey = 0.0
-                    while True:
-                        out = _three_point_core(P, n, p, qx, qy, full)
-                        if out[6] < NEAR_EDGE * s_scale:
-                            out = _near_edge(P, n, p, qx, qy, full, s_scale, scx, scy)
-                        ex = wx - out[0]
-                        ey = wy - out[1]
-                        r = math.sqrt(ex * ex + ey * ey)
-                        if not trial:
-                            if not math.isfinite(r):
-                                if restarted:
-                                    break
-                                restarted = True
-                                full = True
-                                qx, qy = scx, scy
-                                continue
-                            if r > tol and not full:
-                                full = True  # the same point again, with the Jacobian
-                                continue
-                        elif not r < res:  # also for NaN
-                            backtracks += 1
-                            if backtracks >= MAX_BACKTRACKS:
-                                break
-                            length *= 0.5
-                            qx = zx + length * dx
-                            qy = zy + length * dy
-                            continue
-                        else:
-                            steps += 1
-                        # Accept q.
-                        zx, zy, res = qx, qy, r
-                        acc_ex, acc_ey = ex, ey
-                        if full:
-                            fz_re, fz_im, fzb_re, fzb_im = out[2], out[3], out[4], out[5]
-                            have_jacobian = True
-                        if res <= tol or steps >= max_iter:
-                            break
-                        dx, dy, ok = _inverse_step(fz_re, fz_im, fzb_re, fzb_im, ex, ey)
-                        if not ok:
-                            # Singular Jacobian: steepest descent of |e|^2 / 2.
-                            dx = fz_re * ex + fz_im * ey + (fzb_re * ex + fzb_im * ey)
-                            dy = fz_re * ey - fz_im * ex + (fzb_im * ex - fzb_re * ey)
-                        trial = True
-                        full = True
-                        length = 1.0
-                        backtracks = 0
-                        qx = zx + dx
-                        qy = zy + dy
+                        zx, zy = _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy)
+                    # A confident prediction (history) is checked with values only;
+                    # anything else evaluates the Jacobian.
+                    (zx, zy, res, steps, acc_ex, acc_ey, fz_re, fz_im, fzb_re, fzb_im,
+                     have_jacobian) = _newton_core(
+                        P, n, p, wx, wy, zx, zy, history < HISTORY or not have_jacobian,
+                        fz_re, fz_im, fzb_re, fzb_im, have_jacobian, tol, max_iter,
+                        s_scale, scx, scy, 0.0,
+                    )
                     if math.isfinite(res):
                         # History: the solution corrected by the (possibly slightly
                         # stale) inverse Jacobian applied to its residual.
@@ -582,85 +640,25 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                 iter_max = max(iter_max, steps)
                 if not res <= tol:
                     failed += 1
-    stats[0] = count
-    stats[1] = iter_sum
-    stats[2] = iter_max
-    stats[3] = failed
+    stats[0], stats[1], stats[2], stats[3] = count, iter_sum, iter_max, failed
 
 
 @njit(cache=True, error_model="numpy")
 def _invert_point(P, n, p, wx, wy, zx, zy, tol, max_iter, scale, cx, cy, trust):
-    """Newton for ``f(z) = w`` from ``z`` (module notes), three-point families.
+    """Newton for ``f(z) = w`` from ``z``, every evaluation with the Jacobian.
 
-    Every evaluation has the Jacobian. A Newton step shorter than ``trust`` (source
-    pixels) is taken without evaluating its end point (quadratic convergence: the error
-    after it is about ``|D^2 f| |step|^2 / (2 sigma)``: at most 9e-5 px measured for steps up
-    to 0.1 px on near-affine faces);
-    it is reported with residual 0. Returns ``(zx, zy, residual, steps, fz_re, fz_im,
-    fzb_re, fzb_im, have_jacobian)``, the Jacobian being the one at the last evaluation.
+    A Newton step shorter than ``trust`` (source pixels) is taken without evaluating its
+    end point (quadratic convergence: the error after it is about
+    ``|D^2 f| |step|^2 / (2 sigma)``: at most 9e-5 px measured for steps up to 0.1 px on
+    near-affine faces); it is reported with residual 0. Returns ``(zx, zy, residual,
+    steps, fz_re, fz_im, fzb_re, fzb_im, have_jacobian)``, the Jacobian being the one at
+    the last evaluation.
     """
-    full = True
-    res = math.inf
-    qx, qy = zx, zy
-    trial = False
-    restarted = False
-    length = 1.0
-    backtracks = 0
-    steps = 0
-    dx = dy = 0.0
-    fz_re = fz_im = fzb_re = fzb_im = 0.0
-    have = False
-    while True:
-        out = _three_point_core(P, n, p, qx, qy, full)
-        if out[6] < NEAR_EDGE * scale:
-            out = _near_edge(P, n, p, qx, qy, full, scale, cx, cy)
-        ex = wx - out[0]
-        ey = wy - out[1]
-        r = math.sqrt(ex * ex + ey * ey)
-        if not trial:
-            if not math.isfinite(r):
-                if restarted:
-                    break
-                restarted = True
-                full = True
-                qx, qy = cx, cy
-                continue
-            if r > tol and not full:
-                full = True
-                continue
-        elif not r < res:  # also for NaN
-            backtracks += 1
-            if backtracks >= MAX_BACKTRACKS:
-                break
-            length *= 0.5
-            qx = zx + length * dx
-            qy = zy + length * dy
-            continue
-        else:
-            steps += 1
-        zx, zy, res = qx, qy, r
-        if full:
-            fz_re, fz_im, fzb_re, fzb_im = out[2], out[3], out[4], out[5]
-            have = True
-        if res <= tol or steps >= max_iter:
-            break
-        dx, dy, ok = _inverse_step(fz_re, fz_im, fzb_re, fzb_im, ex, ey)
-        if ok and dx * dx + dy * dy <= trust * trust:
-            zx += dx
-            zy += dy
-            res = 0.0
-            steps += 1
-            break
-        if not ok:
-            dx = fz_re * ex + fz_im * ey + (fzb_re * ex + fzb_im * ey)
-            dy = fz_re * ey - fz_im * ex + (fzb_im * ex - fzb_re * ey)
-        trial = True
-        full = True
-        length = 1.0
-        backtracks = 0
-        qx = zx + dx
-        qy = zy + dy
-    return zx, zy, res, steps, fz_re, fz_im, fzb_re, fzb_im, have
+    out = _newton_core(
+        P, n, p, wx, wy, zx, zy, True, 0.0, 0.0, 0.0, 0.0, False, tol, max_iter, scale, cx,
+        cy, trust,
+    )
+    return out[0], out[1], out[2], out[3], out[6], out[7], out[8], out[9], out[10]
 
 
 # Lattice record fields: the inverse g(w) and its derivatives dg/dx, dg/dy (complex).
@@ -744,63 +742,16 @@ def _near_affine(sx, sy, tx, ty, scx, scy, tcx, tcy, t_scale):
     return worst <= AFFINE_DEVIATION * t_scale
 
 
-@njit(cache=True, error_model="numpy")
-def _render_face_lattice(
-    sx, sy, tx, ty, family, tol, max_iter, h, budget, source_map, covered, stats
-):
-    """One face, ``"fast"``: invert on the face's own lattice, fill bilinearly (notes)."""
-    n = sx.shape[0]
-    rows, cols = covered.shape
-    p = family
-    P = np.empty((5, n))
-    Q = np.empty((5, n))
-    lowx = np.empty(n)
-    lowy = np.empty(n)
-    highy = np.empty(n)
-    slope = np.empty(n)
+@njit(cache=True, error_model="numpy", inline="always")
+def _lattice_spans(edges, n, r0, r1, h, cols, covered):
+    """Pass 1 of the lattice path: the covered spans of every row, marked covered.
+
+    Returns ``(span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1)``: the first
+    and last column of each span of row ``r0 + r`` and their number, the first cell row
+    and the number of cell rows, the range of cell columns each cell row uses, and the
+    range of lattice columns of all (empty if ``i0 > i1``).
+    """
     cross = np.empty(n)
-    scx = scy = tcx = tcy = 0.0
-    ymin = math.inf
-    ymax = -math.inf
-    for j in range(n):
-        k = j + 1 if j + 1 < n else 0
-        P[_PX, j] = Q[_TX, j] = sx[j]
-        P[_PY, j] = Q[_TY, j] = sy[j]
-        P[_TX, j] = Q[_PX, j] = tx[j]
-        P[_TY, j] = Q[_PY, j] = ty[j]
-        P[_INV_LEN, j] = 1.0 / math.hypot(sx[k] - sx[j], sy[k] - sy[j])
-        Q[_INV_LEN, j] = 1.0 / math.hypot(tx[k] - tx[j], ty[k] - ty[j])
-        scx += sx[j]
-        scy += sy[j]
-        tcx += tx[j]
-        tcy += ty[j]
-        ymin = min(ymin, ty[j])
-        ymax = max(ymax, ty[j])
-        ax, ay, bx, by = tx[j], ty[j], tx[k], ty[k]
-        if ay > by or (ay == by and ax > bx):
-            ax, ay, bx, by = bx, by, ax, ay
-        dy = by - ay
-        lowx[j] = ax
-        lowy[j] = ay
-        highy[j] = by
-        slope[j] = (bx - ax) / dy if dy != 0 else 0.0
-    scx /= n
-    scy /= n
-    tcx /= n
-    tcy /= n
-    s_scale = t_scale = 0.0
-    for j in range(n):
-        s_scale = max(s_scale, math.hypot(sx[j] - scx, sy[j] - scy))
-        t_scale = max(t_scale, math.hypot(tx[j] - tcx, ty[j] - tcy))
-    if not ymax >= 0.0 or not ymin <= rows - 1.0:
-        return True
-    if not _near_affine(sx, sy, tx, ty, scx, scy, tcx, tcy, t_scale):
-        return False
-    r0 = int(max(math.ceil(ymin), 0.0))
-    r1 = int(min(math.floor(ymax), rows - 1.0))
-    if r0 > r1:
-        return True
-    # Pass 1: the covered spans of every row (the rasteriser of _render_face).
     nrow = r1 - r0 + 1
     half = n // 2
     span_lo = np.empty((nrow, half), dtype=np.int64)
@@ -812,17 +763,7 @@ def _render_face_lattice(
     cell_lo = np.full(ncell, 1 << 40, dtype=np.int64)  # cell columns used per cell row
     cell_hi = np.full(ncell, -(1 << 40), dtype=np.int64)
     for row in range(r0, r1 + 1):
-        y = float(row)
-        m = 0
-        for j in range(n):
-            if lowy[j] <= y < highy[j]:
-                xc = lowx[j] + (y - lowy[j]) * slope[j]
-                q = m
-                while q > 0 and cross[q - 1] > xc:
-                    cross[q] = cross[q - 1]
-                    q -= 1
-                cross[q] = xc
-                m += 1
+        m = _row_crossings(float(row), edges, n, cross)
         s = 0
         for span in range(m // 2):
             c0 = max(math.ceil(cross[2 * span]), 0.0)
@@ -845,12 +786,22 @@ def _render_face_lattice(
         if cell_lo[kk] <= cell_hi[kk]:
             i0 = min(i0, cell_lo[kk])
             i1 = max(i1, cell_hi[kk] + 1)
-    if i0 > i1:
-        return True
-    # Pass 2: the inverse (and its derivatives) at the lattice points the cells need,
-    # lattice point (j, i) at w = ((i0 + i) h, (k0 + j) h).
+    return span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _lattice_points(
+    P, Q, n, p, h, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx, scy,
+    t_scale, tcx, tcy,
+):
+    """Pass 2 of the lattice path: the inverse and its derivatives at the lattice points
+    the cells need, lattice point ``(j, i)`` at ``w = ((i0 + i) h, (k0 + j) h)``.
+
+    Returns ``(L, state, count, iter_sum, iter_max)``: the ``(nj, ni, 6)`` records
+    (:data:`_GX` ...), each point's state (:data:`_GOOD` or :data:`_BAD`, :data:`_UNSET`
+    where not needed) and the inversion statistics.
+    """
     nj = ncell + 1
-    ni = i1 - i0 + 1
     L = np.empty((nj, ni, 6))
     state = np.zeros((nj, ni), dtype=np.uint8)
     count = iter_sum = iter_max = 0
@@ -899,11 +850,15 @@ def _render_face_lattice(
                     L[j, i, _GYX] = gyx
                     L[j, i, _GYY] = gyy
                     state[j, i] = _GOOD
-    # Pass 3: every covered pixel, interpolated in its cell if the cell's four corners
-    # are good and its error bound meets the budget, else inverted on its own.
+    return L, state, count, iter_sum, iter_max
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _vertex_cells(tx, ty, h, k0, i0, ncell, ni):
+    """Cell states, :data:`_NEAR_VERTEX` at the cells holding a vertex of the face (cone
+    points of the map: never interpolated), else :data:`_UNSET`."""
     cell = np.zeros((ncell, ni), dtype=np.uint8)
-    # Cells near one of the face's vertices (cone points of the map): never interpolated.
-    for j in range(n):
+    for j in range(tx.shape[0]):
         ka = math.floor((ty[j] - VERTEX_MARGIN) / h) - k0
         kb = math.floor((ty[j] + VERTEX_MARGIN) / h) - k0
         ia = math.floor((tx[j] - VERTEX_MARGIN) / h) - i0
@@ -911,29 +866,196 @@ def _render_face_lattice(
         for kk in range(max(ka, 0), min(kb, ncell - 1) + 1):
             for i in range(max(ia, 0), min(ib, ni - 2) + 1):
                 cell[kk, i] = _NEAR_VERTEX
+    return cell
+
+
+#: The interpolant of a cell that has none (its pixels are inverted one by one).
+_NO_INTERPOLANT = (0.0,) * 16
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _cell_interpolant(L, kk, i, h):
+    """Cell ``(kk, i)``'s interpolant as polynomials in the row's fraction ``u`` of the
+    cell's height (module notes), for :func:`_interpolant_row`: the 16 coefficients
+    ``(ax0, ax1, ax2, ay0, ay1, ay2, bx0, bx1, bx2, by0, by1, by2, cx0, cx1, cy0, cy1)``.
+    """
     inv_h = 1.0 / h
     hh = 0.5 * h
-    have_prev = False
-    px = prx = pry = 0.0
-    pfz_re = pfz_im = pfzb_re = pfzb_im = 0.0
-    # Cell by cell (a convex face has one span per row): the cell's interpolant is
-    # computed once, as polynomials in the row's fraction u of the cell's height, and a
-    # good cell's pixels are written by a branch-free loop per row.
+    # Left and right edges: value + u e1 + u^2 e2 (the quadratic correction from the y
+    # derivatives); d/dx: d0 + u d1.
+    ax0 = L[kk, i, _GX]
+    ay0 = L[kk, i, _GY]
+    ax2 = hh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
+    ay2 = hh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
+    ax1 = L[kk + 1, i, _GX] - ax0 - ax2
+    ay1 = L[kk + 1, i, _GY] - ay0 - ay2
+    rx0 = L[kk, i + 1, _GX]
+    ry0 = L[kk, i + 1, _GY]
+    rx2 = hh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
+    ry2 = hh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
+    rx1 = L[kk + 1, i + 1, _GX] - rx0 - rx2
+    ry1 = L[kk + 1, i + 1, _GY] - ry0 - ry2
+    gx0 = (L[kk, i + 1, _GXX] - L[kk, i, _GXX]) * inv_h
+    gy0 = (L[kk, i + 1, _GXY] - L[kk, i, _GXY]) * inv_h
+    gx1 = (L[kk + 1, i + 1, _GXX] - L[kk + 1, i, _GXX]) * inv_h - gx0
+    gy1 = (L[kk + 1, i + 1, _GXY] - L[kk + 1, i, _GXY]) * inv_h - gy0
+    # Along the row: a + s (b + s c), b = (right - left) / h - h g / 2.
+    return (
+        ax0, ax1, ax2, ay0, ay1, ay2,
+        (rx0 - ax0) * inv_h - hh * gx0, (rx1 - ax1) * inv_h - hh * gx1, (rx2 - ax2) * inv_h,
+        (ry0 - ay0) * inv_h - hh * gy0, (ry1 - ay1) * inv_h - hh * gy1, (ry2 - ay2) * inv_h,
+        0.5 * gx0, 0.5 * gx1, 0.5 * gy0, 0.5 * gy1,
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _interpolant_row(c, u):
+    """The interpolant along a row at fraction ``u``: ``z(s) = a + s (b + s c2)``, returned
+    as ``(ax, ay, bx, by, cx2, cy2)``."""
+    return (
+        c[0] + u * (c[1] + u * c[2]),
+        c[3] + u * (c[4] + u * c[5]),
+        c[6] + u * (c[7] + u * c[8]),
+        c[9] + u * (c[10] + u * c[11]),
+        c[12] + u * c[13],
+        c[14] + u * c[15],
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _largest_slope2(L, kk, i):
+    """The largest squared inverse derivative at the corners of cell ``(kk, i)``."""
+    slope2 = 0.0
+    for cj in (kk, kk + 1):
+        for ci in (i, i + 1):
+            slope2 = max(
+                slope2,
+                L[cj, ci, _GXX] ** 2 + L[cj, ci, _GXY] ** 2
+                + L[cj, ci, _GYX] ** 2 + L[cj, ci, _GYY] ** 2,
+            )
+    return slope2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
+    """First-order start from the nearest good corner of cell ``(kk, i)``:
+    ``(zx, zy, found)``."""
+    near = -1.0
+    qx = qy = 0.0
+    for cj in (kk, kk + 1):
+        for ci in (i, i + 1):
+            if state[cj, ci] == _GOOD:
+                ddx = wx - (i0 + ci) * h
+                ddy = wy - (k0 + cj) * h
+                d2 = ddx * ddx + ddy * ddy
+                if near < 0 or d2 < near:
+                    near = d2
+                    qx = L[cj, ci, _GX] + ddx * L[cj, ci, _GXX] + ddy * L[cj, ci, _GYX]
+                    qy = L[cj, ci, _GY] + ddx * L[cj, ci, _GXY] + ddy * L[cj, ci, _GYY]
+    return qx, qy, near >= 0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _invert_from_starts(
+    P, Q, n, p, wx, wy, zx, zy, interpolated, previous, L, state, kk, i, i0, k0, h, tol,
+    max_iter, s_scale, scx, scy, t_scale, tcx, tcy,
+):
+    """A pixel of a cell not interpolated, inverted one by one.
+
+    Starts, best first: the interpolant ``(zx, zy)`` (if ``interpolated``: the corners are
+    good), the previous pixel of the row (first order; ``previous`` is ``(have, wx, zx,
+    zy, fz_re, fz_im, fzb_re, fzb_im)``), the nearest good corner (first order), the
+    reverse map; the next one is tried while Newton fails. Returns ``(zx, zy, residual,
+    steps, iteration sum, fz_re, fz_im, fzb_re, fzb_im, have_jacobian)`` of the best.
+    """
+    have_prev, px, prx, pry, pfz_re, pfz_im, pfzb_re, pfzb_im = previous
+    best_res = math.inf
+    bzx, bzy, bsteps = zx, zy, 0
+    bfz_re = bfz_im = bfzb_re = bfzb_im = 0.0
+    bhave = False
+    iter_sum = 0
+    for attempt in range(4):
+        if attempt == 0:
+            if not interpolated:
+                continue
+            qx, qy = zx, zy
+        elif attempt == 1:
+            if not have_prev:
+                continue
+            dx, dy, okj = _inverse_step(pfz_re, pfz_im, pfzb_re, pfzb_im, wx - px, 0.0)
+            qx = prx + (dx if okj else 0.0)
+            qy = pry + (dy if okj else 0.0)
+        elif attempt == 2:
+            qx, qy, found = _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy)
+            if not found:
+                continue
+        else:
+            qx, qy = _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy)
+        out = _invert_point(
+            P, n, p, wx, wy, qx, qy, tol, max_iter, s_scale, scx, scy, TRUST,
+        )
+        iter_sum += out[3]
+        if out[2] < best_res:
+            best_res = out[2]
+            bzx, bzy, bsteps = out[0], out[1], out[3]
+            bfz_re, bfz_im, bfzb_re, bfzb_im = out[4], out[5], out[6], out[7]
+            bhave = out[8]
+        if best_res <= tol:
+            break
+    return bzx, bzy, best_res, bsteps, iter_sum, bfz_re, bfz_im, bfzb_re, bfzb_im, bhave
+
+
+@njit(cache=True, error_model="numpy")
+def _render_face_lattice(
+    sx, sy, tx, ty, family, tol, max_iter, h, budget, source_map, covered, stats
+):
+    """One face, ``"fast"``: invert on the face's own lattice, fill bilinearly (notes).
+
+    Returns False if the face must be rendered pixel by pixel instead (not near affine,
+    or a pixel the lattice path cannot invert).
+    """
+    n = sx.shape[0]
+    rows, cols = covered.shape
+    p = family
+    P, Q, edges, scx, scy, tcx, tcy, s_scale, t_scale, ymin, ymax = _face_setup(
+        sx, sy, tx, ty
+    )
+    if not ymax >= 0.0 or not ymin <= rows - 1.0:
+        return True
+    if not _near_affine(sx, sy, tx, ty, scx, scy, tcx, tcy, t_scale):
+        return False
+    r0 = int(max(math.ceil(ymin), 0.0))
+    r1 = int(min(math.floor(ymax), rows - 1.0))
+    if r0 > r1:
+        return True
+    span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1 = _lattice_spans(
+        edges, n, r0, r1, h, cols, covered
+    )
+    if i0 > i1:
+        return True
+    ni = i1 - i0 + 1
+    L, state, count, iter_sum, iter_max = _lattice_points(
+        P, Q, n, p, h, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx,
+        scy, t_scale, tcx, tcy,
+    )
+    # Pass 3: every covered pixel, interpolated in its cell if the cell's four corners
+    # are good and its error bound meets the budget, else inverted on its own. Cell by
+    # cell (a convex face has one span per row): the cell's interpolant is computed once,
+    # and a good cell's pixels are written by a branch-free loop per row.
+    cell = _vertex_cells(tx, ty, h, k0, i0, ncell, ni)
+    inv_h = 1.0 / h
+    previous = (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # see _invert_from_starts
     for kk in range(ncell):
         if cell_lo[kk] > cell_hi[kk]:
             continue
         top = (k0 + kk) * h
-        ra = max(r0, top)
-        rb = min(r1, top + h - 1)
         for col_cell in range(cell_lo[kk], cell_hi[kk] + 1):
             i = col_cell - i0
             base = col_cell * h
             ok = _UNSET
-            ax0 = ax1 = ax2 = ay0 = ay1 = ay2 = 0.0
-            bx0 = bx1 = bx2 = by0 = by1 = by2 = 0.0
-            cx0 = cx1 = cy0 = cy1 = 0.0
+            coefficients = _NO_INTERPOLANT
             slope2 = 0.0
-            for row in range(ra, rb + 1):
+            for row in range(max(r0, top), min(r1, top + h - 1) + 1):
                 if spans[row - r0] == 0:
                     continue
                 c_lo = max(span_lo[row - r0, 0], base)
@@ -941,6 +1063,9 @@ def _render_face_lattice(
                 if c_lo > c_hi:
                     continue
                 if ok == _UNSET:
+                    # The cell's kind, written here: as an inline helper it measured the
+                    # whole kernel 10-15% slower (1 MP bench), and so does this function
+                    # stay a little over 120 lines.
                     ok = cell[kk, i]
                     if not (
                         state[kk, i] == _GOOD
@@ -954,51 +1079,10 @@ def _render_face_lattice(
                     else:
                         ok = _GOOD
                     if ok != _BAD:
-                        # Left and right edges: value + u e1 + u^2 e2 (the quadratic
-                        # correction from the y derivatives); d/dx: d0 + u d1.
-                        ax0 = L[kk, i, _GX]
-                        ay0 = L[kk, i, _GY]
-                        ax2 = hh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
-                        ay2 = hh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
-                        ax1 = L[kk + 1, i, _GX] - ax0 - ax2
-                        ay1 = L[kk + 1, i, _GY] - ay0 - ay2
-                        rx0 = L[kk, i + 1, _GX]
-                        ry0 = L[kk, i + 1, _GY]
-                        rx2 = hh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
-                        ry2 = hh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
-                        rx1 = L[kk + 1, i + 1, _GX] - rx0 - rx2
-                        ry1 = L[kk + 1, i + 1, _GY] - ry0 - ry2
-                        gx0 = (L[kk, i + 1, _GXX] - L[kk, i, _GXX]) * inv_h
-                        gy0 = (L[kk, i + 1, _GXY] - L[kk, i, _GXY]) * inv_h
-                        gx1 = (L[kk + 1, i + 1, _GXX] - L[kk + 1, i, _GXX]) * inv_h - gx0
-                        gy1 = (L[kk + 1, i + 1, _GXY] - L[kk + 1, i, _GXY]) * inv_h - gy0
-                        # Along the row: a + s (b + s c), b = (right - left) / h - h g / 2.
-                        bx0 = (rx0 - ax0) * inv_h - hh * gx0
-                        by0 = (ry0 - ay0) * inv_h - hh * gy0
-                        bx1 = (rx1 - ax1) * inv_h - hh * gx1
-                        by1 = (ry1 - ay1) * inv_h - hh * gy1
-                        bx2 = (rx2 - ax2) * inv_h
-                        by2 = (ry2 - ay2) * inv_h
-                        cx0 = 0.5 * gx0
-                        cy0 = 0.5 * gy0
-                        cx1 = 0.5 * gx1
-                        cy1 = 0.5 * gy1
+                        coefficients = _cell_interpolant(L, kk, i, h)
                     if ok == _ROUGH:
-                        # The largest inverse derivative at the corners (squared).
-                        for cj in (kk, kk + 1):
-                            for ci in (i, i + 1):
-                                slope2 = max(
-                                    slope2,
-                                    L[cj, ci, _GXX] ** 2 + L[cj, ci, _GXY] ** 2
-                                    + L[cj, ci, _GYX] ** 2 + L[cj, ci, _GYY] ** 2,
-                                )
-                u = (row - top) * inv_h
-                ax = ax0 + u * (ax1 + u * ax2)
-                ay = ay0 + u * (ay1 + u * ay2)
-                bx = bx0 + u * (bx1 + u * bx2)
-                by = by0 + u * (by1 + u * by2)
-                cx2 = cx0 + u * cx1
-                cy2 = cy0 + u * cy1
+                        slope2 = _largest_slope2(L, kk, i)
+                ax, ay, bx, by, cx2, cy2 = _interpolant_row(coefficients, (row - top) * inv_h)
                 if ok == _GOOD:
                     for c in range(c_lo, c_hi + 1):
                         sl = float(c - base)
@@ -1006,7 +1090,7 @@ def _render_face_lattice(
                         source_map[row, c, 1] = ay + sl * (by + sl * cy2)
                     continue
                 wy = float(row)
-                have_prev = False
+                previous = (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
                 for c in range(c_lo, c_hi + 1):
                     wx = float(c)
                     zx = zy = 0.0
@@ -1025,84 +1109,22 @@ def _render_face_lattice(
                             ey = wy - check[1]
                             accepted = (ex * ex + ey * ey) * slope2 <= budget * budget
                     if not accepted:
-                        # Starts, best first: the interpolant (corners good), the previous
-                        # pixel of the row (first order), the nearest good corner (first
-                        # order), the reverse map; the next one is tried while Newton fails.
-                        best_res = math.inf
-                        bzx, bzy, bsteps = zx, zy, 0
-                        bfz_re = bfz_im = bfzb_re = bfzb_im = 0.0
-                        bhave = False
                         count += 1
-                        for attempt in range(4):
-                            if attempt == 0:
-                                if ok == _BAD:
-                                    continue
-                                qx, qy = zx, zy
-                            elif attempt == 1:
-                                if not have_prev:
-                                    continue
-                                dx, dy, okj = _inverse_step(
-                                    pfz_re, pfz_im, pfzb_re, pfzb_im, wx - px, 0.0
-                                )
-                                qx = prx + (dx if okj else 0.0)
-                                qy = pry + (dy if okj else 0.0)
-                            elif attempt == 2:
-                                near = -1.0
-                                for cj in (kk, kk + 1):
-                                    for ci in (i, i + 1):
-                                        if state[cj, ci] == _GOOD:
-                                            ddx = wx - (i0 + ci) * h
-                                            ddy = wy - (k0 + cj) * h
-                                            d2 = ddx * ddx + ddy * ddy
-                                            if near < 0 or d2 < near:
-                                                near = d2
-                                                qx = (
-                                                    L[cj, ci, _GX]
-                                                    + ddx * L[cj, ci, _GXX]
-                                                    + ddy * L[cj, ci, _GYX]
-                                                )
-                                                qy = (
-                                                    L[cj, ci, _GY]
-                                                    + ddx * L[cj, ci, _GXY]
-                                                    + ddy * L[cj, ci, _GYY]
-                                                )
-                                if near < 0:
-                                    continue
-                            else:
-                                qx, qy = _reverse_start(
-                                    Q, n, wx, wy, t_scale, tcx, tcy, scx, scy
-                                )
-                            out = _invert_point(
-                                P, n, p, wx, wy, qx, qy, tol, max_iter, s_scale, scx, scy,
-                                TRUST,
+                        zx, zy, res, steps, its, fz_re, fz_im, fzb_re, fzb_im, have = (
+                            _invert_from_starts(
+                                P, Q, n, p, wx, wy, zx, zy, ok != _BAD, previous, L, state,
+                                kk, i, i0, k0, h, tol, max_iter, s_scale, scx, scy, t_scale,
+                                tcx, tcy,
                             )
-                            iter_sum += out[3]
-                            if out[2] < best_res:
-                                best_res = out[2]
-                                bzx, bzy, bsteps = out[0], out[1], out[3]
-                                bfz_re, bfz_im, bfzb_re, bfzb_im = (
-                                    out[4], out[5], out[6], out[7]
-                                )
-                                bhave = out[8]
-                            if best_res <= tol:
-                                break
-                        iter_max = max(iter_max, bsteps)
-                        zx, zy, res = bzx, bzy, best_res
+                        )
+                        iter_sum += its
+                        iter_max = max(iter_max, steps)
                         if not res <= tol:
                             # A face the lattice path cannot follow (its map is far from
                             # injective): render it pixel by pixel from the start instead.
                             return False
-                        if bhave:
-                            have_prev = True
-                            px = wx
-                            prx, pry = zx, zy
-                            pfz_re, pfz_im, pfzb_re, pfzb_im = bfz_re, bfz_im, bfzb_re, bfzb_im
-                        else:
-                            have_prev = False
+                        previous = (have, wx, zx, zy, fz_re, fz_im, fzb_re, fzb_im)
                     source_map[row, c, 0] = zx
                     source_map[row, c, 1] = zy
-    stats[0] = count
-    stats[1] = iter_sum
-    stats[2] = iter_max
-    stats[3] = 0
+    stats[0], stats[1], stats[2], stats[3] = count, iter_sum, iter_max, 0
     return True
