@@ -87,7 +87,9 @@ Compilation is lazy (first call) and cached on disk (``cache=True``, in ``__pyca
 next to this file, or numba's user cache when that is not writable): importing this
 module compiles nothing; :func:`retarget.render.warm_up` compiles with a tiny call. Every
 array passed to a numba function costs reference-count updates, so the per-face data is
-packed into one ``(5, n)`` array and the hot evaluation is inlined (``inline="always"``).
+packed into one ``(5, n)`` array and the hot evaluation is inlined (``inline="always"``),
+as are the pieces the two kernels share: the per-face setup (:func:`_face_setup`), the
+row crossings (:func:`_row_crossings`) and Newton (:func:`_newton_core`).
 ``error_model="numpy"``: a division by zero gives inf/NaN (handled), not an exception;
 fastmath is off, so the rasteriser's crossings are the numpy engine's bit for bit.
 """

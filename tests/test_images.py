@@ -65,6 +65,7 @@ def test_the_same_good_images_are_accepted_everywhere():
         # The renderer and the encoder keep a single channel axis; the pipeline returns
         # gray (its documented squeeze).
         assert rendered.image.shape == image.shape, name
+        assert draw_mesh(image, mesh.vertices, mesh.faces).shape == image.shape, name
         assert decoded.shape[:2] == image.shape[:2], name
         np.testing.assert_array_equal(rendered.image, image)  # identity warp
     floats = [[[0.0, 0.5, 1.0]] * 4] * 3  # a nested list of floats is float64 ...
