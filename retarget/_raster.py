@@ -88,8 +88,8 @@ next to this file, or numba's user cache when that is not writable): importing t
 module compiles nothing; :func:`retarget.render.warm_up` compiles with a tiny call. Every
 array passed to a numba function costs reference-count updates, so the per-face data is
 packed into one ``(5, n)`` array and the hot evaluation is inlined (``inline="always"``),
-as are the pieces the two kernels share: the per-face setup (:func:`_face_setup`), the
-row crossings (:func:`_row_crossings`) and Newton (:func:`_newton_core`).
+as are the pieces the two kernels share: the per-face setup (:func:`_face_setup`) and
+the row crossings (:func:`_row_crossings`).
 ``error_model="numpy"``: a division by zero gives inf/NaN (handled), not an exception;
 fastmath is off, so the rasteriser's crossings are the numpy engine's bit for bit.
 """
@@ -464,91 +464,15 @@ def _row_crossings(y, edges, n, cross):
     return m
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _newton_core(
-    P, n, p, wx, wy, zx, zy, full, fz_re, fz_im, fzb_re, fzb_im, have, tol, max_iter,
-    scale, cx, cy, trust,
-):
-    """Newton for ``f(z) = w`` from ``z`` (module notes), three-point families.
-
-    ``full``: evaluate the Jacobian at the start too; else the start is checked with the
-    values alone and the Jacobian ``(fz_re, fz_im, fzb_re, fzb_im)`` (valid if ``have``)
-    is the caller's. A start that is not finite is replaced once by the centroid
-    ``(cx, cy)``. With ``trust > 0`` a Newton step shorter than ``trust`` (source pixels)
-    is taken without evaluating its end point and reported with residual 0.
-
-    Returns ``(zx, zy, residual, steps, ex, ey, fz_re, fz_im, fzb_re, fzb_im, have)``:
-    ``(ex, ey)`` the residual ``w - f`` at the accepted point, the Jacobian the one of
-    the last full evaluation.
-    """
-    res = math.inf
-    qx, qy = zx, zy
-    trial = False  # evaluating a Newton trial point (else the start)
-    restarted = False
-    length = 1.0
-    backtracks = 0
-    steps = 0
-    dx = dy = 0.0
-    acc_ex = acc_ey = 0.0
-    while True:
-        out = _three_point_core(P, n, p, qx, qy, full)
-        if out[6] < NEAR_EDGE * scale:
-            out = _near_edge(P, n, p, qx, qy, full, scale, cx, cy)
-        ex = wx - out[0]
-        ey = wy - out[1]
-        r = math.sqrt(ex * ex + ey * ey)
-        if not trial:
-            if not math.isfinite(r):
-                if restarted:
-                    break
-                restarted = True
-                full = True
-                qx, qy = cx, cy
-                continue
-            if r > tol and not full:
-                full = True  # the same point again, with the Jacobian
-                continue
-        elif not r < res:  # also for NaN
-            backtracks += 1
-            if backtracks >= MAX_BACKTRACKS:
-                break
-            length *= 0.5
-            qx = zx + length * dx
-            qy = zy + length * dy
-            continue
-        else:
-            steps += 1
-        # Accept q.
-        zx, zy, res = qx, qy, r
-        acc_ex, acc_ey = ex, ey
-        if full:
-            fz_re, fz_im, fzb_re, fzb_im = out[2], out[3], out[4], out[5]
-            have = True
-        if res <= tol or steps >= max_iter:
-            break
-        dx, dy, ok = _inverse_step(fz_re, fz_im, fzb_re, fzb_im, ex, ey)
-        if trust > 0.0 and ok and dx * dx + dy * dy <= trust * trust:
-            zx += dx
-            zy += dy
-            res = 0.0
-            steps += 1
-            break
-        if not ok:
-            # Singular Jacobian: steepest descent of |e|^2 / 2.
-            dx = fz_re * ex + fz_im * ey + (fzb_re * ex + fzb_im * ey)
-            dy = fz_re * ey - fz_im * ex + (fzb_im * ex - fzb_re * ey)
-        trial = True
-        full = True
-        length = 1.0
-        backtracks = 0
-        qx = zx + dx
-        qy = zy + dy
-    return zx, zy, res, steps, acc_ex, acc_ey, fz_re, fz_im, fzb_re, fzb_im, have
-
-
 @njit(cache=True, error_model="numpy")
 def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, stats):
-    """One face: rasterise its deformed polygon, invert at each covered pixel."""
+    """One face: rasterise its deformed polygon, invert at each covered pixel.
+
+    Its Newton loop is :func:`_invert_point`'s with the coherence (a values-only check of
+    a confident start, the Jacobian carried from pixel to pixel), written out here: one
+    shared ``inline="always"`` Newton measured this path 4-8% slower (CPU time, 1 MP
+    bench warp), which is why this function is longer than 120 lines.
+    """
     n = sx.shape[0]
     rows, cols = covered.shape
     p = family
@@ -604,14 +528,64 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                         zx, zy = z1x, z1y
                     else:
                         zx, zy = _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy)
-                    # A confident prediction (history) is checked with values only;
-                    # anything else evaluates the Jacobian.
-                    (zx, zy, res, steps, acc_ex, acc_ey, fz_re, fz_im, fzb_re, fzb_im,
-                     have_jacobian) = _newton_core(
-                        P, n, p, wx, wy, zx, zy, history < HISTORY or not have_jacobian,
-                        fz_re, fz_im, fzb_re, fzb_im, have_jacobian, tol, max_iter,
-                        s_scale, scx, scy, 0.0,
-                    )
+                    # Newton: one evaluation site. A confident prediction (history) is
+                    # checked with values only; anything else evaluates the Jacobian.
+                    full = history < HISTORY or not have_jacobian
+                    res = math.inf
+                    qx, qy = zx, zy
+                    trial = False  # evaluating a Newton trial point (else the start)
+                    restarted = False
+                    length = 1.0
+                    backtracks = 0
+                    dx = dy = 0.0
+                    acc_ex = acc_ey = 0.0
+                    while True:
+                        out = _three_point_core(P, n, p, qx, qy, full)
+                        if out[6] < NEAR_EDGE * s_scale:
+                            out = _near_edge(P, n, p, qx, qy, full, s_scale, scx, scy)
+                        ex = wx - out[0]
+                        ey = wy - out[1]
+                        r = math.sqrt(ex * ex + ey * ey)
+                        if not trial:
+                            if not math.isfinite(r):
+                                if restarted:
+                                    break
+                                restarted = True
+                                full = True
+                                qx, qy = scx, scy
+                                continue
+                            if r > tol and not full:
+                                full = True  # the same point again, with the Jacobian
+                                continue
+                        elif not r < res:  # also for NaN
+                            backtracks += 1
+                            if backtracks >= MAX_BACKTRACKS:
+                                break
+                            length *= 0.5
+                            qx = zx + length * dx
+                            qy = zy + length * dy
+                            continue
+                        else:
+                            steps += 1
+                        # Accept q.
+                        zx, zy, res = qx, qy, r
+                        acc_ex, acc_ey = ex, ey
+                        if full:
+                            fz_re, fz_im, fzb_re, fzb_im = out[2], out[3], out[4], out[5]
+                            have_jacobian = True
+                        if res <= tol or steps >= max_iter:
+                            break
+                        dx, dy, ok = _inverse_step(fz_re, fz_im, fzb_re, fzb_im, ex, ey)
+                        if not ok:
+                            # Singular Jacobian: steepest descent of |e|^2 / 2.
+                            dx = fz_re * ex + fz_im * ey + (fzb_re * ex + fzb_im * ey)
+                            dy = fz_re * ey - fz_im * ex + (fzb_im * ex - fzb_re * ey)
+                        trial = True
+                        full = True
+                        length = 1.0
+                        backtracks = 0
+                        qx = zx + dx
+                        qy = zy + dy
                     if math.isfinite(res):
                         # History: the solution corrected by the (possibly slightly
                         # stale) inverse Jacobian applied to its residual.
@@ -647,20 +621,77 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
 
 @njit(cache=True, error_model="numpy")
 def _invert_point(P, n, p, wx, wy, zx, zy, tol, max_iter, scale, cx, cy, trust):
-    """Newton for ``f(z) = w`` from ``z``, every evaluation with the Jacobian.
+    """Newton for ``f(z) = w`` from ``z`` (module notes), three-point families.
 
-    A Newton step shorter than ``trust`` (source pixels) is taken without evaluating its
-    end point (quadratic convergence: the error after it is about
-    ``|D^2 f| |step|^2 / (2 sigma)``: at most 9e-5 px measured for steps up to 0.1 px on
-    near-affine faces); it is reported with residual 0. Returns ``(zx, zy, residual,
-    steps, fz_re, fz_im, fzb_re, fzb_im, have_jacobian)``, the Jacobian being the one at
-    the last evaluation.
+    Every evaluation has the Jacobian. A Newton step shorter than ``trust`` (source
+    pixels) is taken without evaluating its end point (quadratic convergence: the error
+    after it is about ``|D^2 f| |step|^2 / (2 sigma)``: at most 9e-5 px measured for steps up
+    to 0.1 px on near-affine faces);
+    it is reported with residual 0. Returns ``(zx, zy, residual, steps, fz_re, fz_im,
+    fzb_re, fzb_im, have_jacobian)``, the Jacobian being the one at the last evaluation.
     """
-    out = _newton_core(
-        P, n, p, wx, wy, zx, zy, True, 0.0, 0.0, 0.0, 0.0, False, tol, max_iter, scale, cx,
-        cy, trust,
-    )
-    return out[0], out[1], out[2], out[3], out[6], out[7], out[8], out[9], out[10]
+    full = True
+    res = math.inf
+    qx, qy = zx, zy
+    trial = False
+    restarted = False
+    length = 1.0
+    backtracks = 0
+    steps = 0
+    dx = dy = 0.0
+    fz_re = fz_im = fzb_re = fzb_im = 0.0
+    have = False
+    while True:
+        out = _three_point_core(P, n, p, qx, qy, full)
+        if out[6] < NEAR_EDGE * scale:
+            out = _near_edge(P, n, p, qx, qy, full, scale, cx, cy)
+        ex = wx - out[0]
+        ey = wy - out[1]
+        r = math.sqrt(ex * ex + ey * ey)
+        if not trial:
+            if not math.isfinite(r):
+                if restarted:
+                    break
+                restarted = True
+                full = True
+                qx, qy = cx, cy
+                continue
+            if r > tol and not full:
+                full = True
+                continue
+        elif not r < res:  # also for NaN
+            backtracks += 1
+            if backtracks >= MAX_BACKTRACKS:
+                break
+            length *= 0.5
+            qx = zx + length * dx
+            qy = zy + length * dy
+            continue
+        else:
+            steps += 1
+        zx, zy, res = qx, qy, r
+        if full:
+            fz_re, fz_im, fzb_re, fzb_im = out[2], out[3], out[4], out[5]
+            have = True
+        if res <= tol or steps >= max_iter:
+            break
+        dx, dy, ok = _inverse_step(fz_re, fz_im, fzb_re, fzb_im, ex, ey)
+        if ok and dx * dx + dy * dy <= trust * trust:
+            zx += dx
+            zy += dy
+            res = 0.0
+            steps += 1
+            break
+        if not ok:
+            dx = fz_re * ex + fz_im * ey + (fzb_re * ex + fzb_im * ey)
+            dy = fz_re * ey - fz_im * ex + (fzb_im * ex - fzb_re * ey)
+        trial = True
+        full = True
+        length = 1.0
+        backtracks = 0
+        qx = zx + dx
+        qy = zy + dy
+    return zx, zy, res, steps, fz_re, fz_im, fzb_re, fzb_im, have
 
 
 # Lattice record fields: the inverse g(w) and its derivatives dg/dx, dg/dy (complex).
