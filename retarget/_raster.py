@@ -470,8 +470,9 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
 
     Its Newton loop is :func:`_invert_point`'s with the coherence (a values-only check of
     a confident start, the Jacobian carried from pixel to pixel), written out here: one
-    shared ``inline="always"`` Newton measured this path 4-8% slower (CPU time, 1 MP
-    bench warp), which is why this function is longer than 120 lines.
+    shared ``inline="always"`` Newton measured this path about 8% slower (CPU time, 1 MP
+    bench warp, against a copy of the kernel as control), which is why this function is
+    longer than 120 lines.
     """
     n = sx.shape[0]
     rows, cols = covered.shape
