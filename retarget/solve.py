@@ -52,6 +52,7 @@ from __future__ import annotations
 import hashlib
 import math
 import threading
+import weakref
 from collections import OrderedDict
 
 import numpy as np
@@ -73,8 +74,9 @@ RESIDUAL_TOLERANCE = 1e-8
 #: singular. Over the solver, border and pipeline tests, well-posed systems measured at
 #: most 5e8 and the singular cases 4e16 and more.
 CONDITION_LIMIT = 1e12
-#: KKT sparsity patterns whose fill-reducing ordering is kept for reuse (a batch or a
-#: service sees the same mesh and border pattern for every image of one size).
+#: KKT sparsity patterns whose fill-reducing ordering (SuperLU) or symbolic analysis
+#: (LDL^T) is kept for reuse (a batch or a service sees the same mesh and border pattern
+#: for every image of one size).
 ORDERING_CACHE_SIZE = 16
 #: Regularisation ``delta`` of the quasi-definite LDL^T, relative to ``|Q|``. On the
 #: pipeline's systems 1e-10 needs the fewest refinement steps (2-3): larger ones converge
@@ -84,6 +86,8 @@ LDL_REGULARISATION = 1e-10
 REFINEMENT_STEPS = 10
 #: Factorisation methods of :class:`ConformalSolver`.
 METHODS = ("auto", "ldl", "lu")
+#: Symbolic LDL^T analyses kept per pattern for reuse (one per concurrent solve).
+SYMBOLIC_PER_PATTERN = 2
 #: Relative tolerance for two duplicated constraints to count as equal.
 DUPLICATE_TOLERANCE = 1e-12
 #: Source points closer than this (relative to the mesh extent) are the same point.
@@ -609,8 +613,12 @@ class _QuasiDefiniteLDL:
         self._gram_norm = _row_sum_norm(gram)
         self._g_norm = _row_sum_norm(g_f)
         self._g_t_norm = _row_sum_norm(self._g_t)
-        self._q_pattern: tuple[NDArray, NDArray] | None = None
-        self._ldl: qdldl.Solver | None = None
+        self._g_t_data = self._g_t.tocoo().data  # in the order of _Symbolic's slots
+        # The pattern's symbolic analysis: from an earlier, collected system with the same
+        # patterns of Q and G (a batch or a service sees one per image size), else new.
+        self._key = _pattern_key(q_ff, g_f)
+        self._symbolic = _take_symbolic(self._key) or _Symbolic(self._key)
+        weakref.finalize(self, _give_back_symbolic, self._symbolic)
         self.refactor(q_ff)
 
     def refactor(self, q_ff: sp.csc_matrix) -> None:
@@ -620,36 +628,38 @@ class _QuasiDefiniteLDL:
         q_norm = _row_sum_norm(q_ff) or 1.0
         self._rho = q_norm / self._g_norm**2 if rows else 0.0
         delta = LDL_REGULARISATION * q_norm
-        pattern = (q_ff.indptr, q_ff.indices)
-        numeric = self._ldl is not None and _same_pattern(pattern, self._q_pattern)
+        symbolic = self._symbolic
+        numeric = symbolic.solver is not None and _same_pattern(
+            (q_ff.indptr, q_ff.indices), symbolic.q_pattern)
         if not numeric:
-            self._assemble_pattern(q_ff)
-        # Values of the upper triangle in the COO order of _assemble_pattern, summed into
-        # the CSC slots: the pattern never depends on the values (explicit zeros stay).
+            symbolic.key = _pattern_key(q_ff, self._g)  # the pool's key of the new pattern
+            symbolic.assemble(q_ff, self._gram, self._g_t)
+        # Values of the upper triangle in the order of the symbolic slots, summed into the
+        # CSC entries: the pattern never depends on the values (explicit zeros stay).
         values = np.concatenate([
-            q_ff.data[self._q_upper],
-            self._rho * self._gram.data[self._gram_upper],
+            q_ff.data[symbolic.q_upper],
+            self._rho * self._gram.data[symbolic.gram_upper],
             self._g_t_data,
             np.zeros(n),
             np.full(rows, -delta),
         ])
         upper = sp.csc_matrix(
-            (np.bincount(self._slot, weights=values, minlength=self._indices.size),
-             self._indices, self._indptr),
+            (np.bincount(symbolic.slot, weights=values, minlength=symbolic.indices.size),
+             symbolic.indices, symbolic.indptr),
             shape=(n + rows, n + rows),
         )
         try:
             if numeric:
-                self._ldl.update(upper, upper=True)
+                symbolic.solver.update(upper, upper=True)
             else:
-                self._ldl = qdldl.Solver(upper, upper=True)
+                symbolic.solver = qdldl.Solver(upper, upper=True)
         except RuntimeError as error:
-            self._ldl = None  # qdldl's state after a failed factorisation is unusable
+            symbolic.solver = None  # qdldl's state after a failure is unusable
             raise ValueError(
                 f"the constrained system is singular ({error}): check that the constraints "
                 "are independent and pin a similarity"
             ) from None
-        self._q_pattern = pattern
+        self._ldl = symbolic.solver
         # A bound of the row-sum norm of [[H, G^T], [G, 0]].
         h_norm = q_norm + self._rho * self._gram_norm
         self.system_norm = max(h_norm + self._g_t_norm, self._g_norm)
@@ -667,27 +677,6 @@ class _QuasiDefiniteLDL:
             CONDITION_LIMIT / self.system_norm
         ):
             raise _vanishing_pivot()
-
-    def _assemble_pattern(self, q_ff: sp.csc_matrix) -> None:
-        """The CSC pattern of the upper triangle of ``[[H, G^T], [G, -delta I]]`` and the
-        slot of every contribution (Q, G^T G, G^T, the diagonal) in it. The diagonal is
-        always stored: qdldl needs it."""
-        n, rows = self._n, self._g.shape[0]
-        q_row, q_col = _csc_coordinates(q_ff)
-        self._q_upper = np.flatnonzero(q_row <= q_col)
-        gram_row, gram_col = _csc_coordinates(self._gram)
-        self._gram_upper = np.flatnonzero(gram_row <= gram_col)
-        g_t = self._g_t.tocoo()
-        self._g_t_data = g_t.data
-        diagonal = np.arange(n + rows)
-        row = np.concatenate([q_row[self._q_upper], gram_row[self._gram_upper], g_t.row,
-                              diagonal])
-        col = np.concatenate([q_col[self._q_upper], gram_col[self._gram_upper], g_t.col + n,
-                              diagonal])
-        size = n + rows
-        keys, self._slot = np.unique(col.astype(np.int64) * size + row, return_inverse=True)
-        self._indices = (keys % size).astype(np.int32)
-        self._indptr = np.searchsorted(keys // size, np.arange(size + 1)).astype(np.int32)
 
     def solve(self, rhs: NDArray) -> NDArray:
         """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k)."""
@@ -728,6 +717,68 @@ class _QuasiDefiniteLDL:
             top += self._g_t @ (self._rho * gx + mu)
             return np.concatenate([top, gx])
         return top
+
+
+class _Symbolic:
+    """What a quasi-definite LDL^T keeps of a sparsity pattern: the CSC pattern of the
+    upper triangle of ``[[H, G^T], [G, -delta I]]``, the slot of every contribution (Q,
+    G^T G, G^T, the diagonal) in it, and the qdldl solver holding the ordering and the
+    symbolic analysis. Owned by one system at a time (:func:`_take_symbolic`)."""
+
+    def __init__(self, key: bytes):
+        self.key = key
+        self.solver: qdldl.Solver | None = None
+        self.q_pattern: tuple[NDArray, NDArray] | None = None
+
+    def assemble(self, q_ff: sp.csc_matrix, gram: sp.csc_matrix, g_t: sp.csr_matrix) -> None:
+        """The pattern for these Q, G^T G and G^T (the diagonal always stored: qdldl
+        needs it); the solver is made anew by the next factorisation."""
+        n, rows = q_ff.shape[0], g_t.shape[1]
+        self.solver = None
+        self.q_pattern = (q_ff.indptr.copy(), q_ff.indices.copy())
+        q_row, q_col = _csc_coordinates(q_ff)
+        self.q_upper = np.flatnonzero(q_row <= q_col)
+        gram_row, gram_col = _csc_coordinates(gram)
+        self.gram_upper = np.flatnonzero(gram_row <= gram_col)
+        g_coo = g_t.tocoo()
+        diagonal = np.arange(n + rows)
+        row = np.concatenate([q_row[self.q_upper], gram_row[self.gram_upper], g_coo.row,
+                              diagonal])
+        col = np.concatenate([q_col[self.q_upper], gram_col[self.gram_upper], g_coo.col + n,
+                              diagonal])
+        size = n + rows
+        keys, self.slot = np.unique(col.astype(np.int64) * size + row, return_inverse=True)
+        self.indices = (keys % size).astype(np.int32)
+        self.indptr = np.searchsorted(keys // size, np.arange(size + 1)).astype(np.int32)
+
+
+_SYMBOLIC: OrderedDict[bytes, list[_Symbolic]] = OrderedDict()
+_SYMBOLIC_LOCK = threading.Lock()
+
+
+def _take_symbolic(key: bytes) -> _Symbolic | None:
+    """A free symbolic analysis of this pattern key, removed from the pool, or None."""
+    with _SYMBOLIC_LOCK:
+        free = _SYMBOLIC.get(key)
+        if not free:
+            return None
+        symbolic = free.pop()
+        if not free:
+            del _SYMBOLIC[key]
+        return symbolic
+
+
+def _give_back_symbolic(symbolic: _Symbolic) -> None:
+    """Return the symbolic analysis of a collected system to the pool (finalizer)."""
+    if symbolic.solver is None:
+        return
+    with _SYMBOLIC_LOCK:
+        free = _SYMBOLIC.setdefault(symbolic.key, [])
+        _SYMBOLIC.move_to_end(symbolic.key)
+        if len(free) < SYMBOLIC_PER_PATTERN:
+            free.append(symbolic)
+        while len(_SYMBOLIC) > ORDERING_CACHE_SIZE:
+            _SYMBOLIC.popitem(last=False)
 
 
 def _row_sum_norm(matrix: sp.spmatrix) -> float:

@@ -549,3 +549,24 @@ def test_method_is_checked():
         ConformalSolver(matrix, sliding_boundary(mesh, 30.0, 40.0), method="cholesky")
     with pytest.raises(ValueError, match="method 'ldl'"):
         ConformalSolver(matrix, point_constraints(mesh, points, points, FAMILY), method="ldl")
+
+
+def test_a_collected_solver_hands_its_symbolic_analysis_to_the_next_of_its_pattern():
+    import gc
+
+    mesh, problems = real_problems("hexagon")
+    constraints = problems["sliding border"]
+    first = ConformalSolver(conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 60)),
+                            constraints)
+    analysis = first._core.factor._symbolic
+    # While the first is alive, a second system of the same pattern gets its own analysis.
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 61))
+    alive = ConformalSolver(matrix, constraints)
+    assert alive._core.factor._symbolic is not analysis
+    del first
+    gc.collect()
+    reused = ConformalSolver(matrix, constraints)
+    assert reused._core.factor._symbolic is analysis
+    expected = ConformalSolver(matrix, constraints, method="lu").solve()
+    assert relative_error(reused.solve(), expected) < 1e-9
+    assert relative_error(alive.solve(), expected) < 1e-9
