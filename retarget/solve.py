@@ -230,7 +230,8 @@ class ConformalSolver:
         Raises
         ------
         ValueError
-            As the constructor, for a bad matrix or a singular system.
+            As the constructor, for a bad matrix or a singular system; after a singular
+            one, :meth:`solve` raises until a refactorisation succeeds.
         """
         checked = _check_matrix(matrix, self._constraints.vertex_count)
         quadratic = checked if self.is_complex else _real_form(checked)
@@ -462,7 +463,7 @@ class _EliminatedKKT:
                 )
             # Canonical (sorted, no duplicates): the pattern key and _kkt_matrix rely on it.
             self.g_f.sum_duplicates()
-        self.factor: _QuasiDefiniteLDL | _SuperLUKKT = (
+        self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = (
             _QuasiDefiniteLDL(self.q_ff, self.g_f) if self.method == "ldl"
             else _SuperLUKKT(self.q_ff, self.g_f)
         )
@@ -478,6 +479,7 @@ class _EliminatedKKT:
         if self.method == "ldl":
             self.factor.refactor(self.q_ff)
         else:
+            self.factor = None  # no stale factorisation after a failure
             self.factor = _SuperLUKKT(self.q_ff, self.g_f)
 
     def _split(self, quadratic: sp.csr_matrix) -> None:
@@ -518,6 +520,8 @@ class _EliminatedKKT:
         rhs = np.asarray(rhs)
         if rhs.size == 0:
             return rhs.astype(np.result_type(rhs, self.q_ff.dtype))
+        if self.factor is None:
+            raise ValueError("the last refactorisation failed: the system is singular")
         if np.iscomplexobj(rhs) and self.method == "ldl":
             return self.factor.solve(rhs.real) + 1j * self.factor.solve(rhs.imag)
         return self.factor.solve(rhs)
@@ -622,7 +626,16 @@ class _QuasiDefiniteLDL:
         self.refactor(q_ff)
 
     def refactor(self, q_ff: sp.csc_matrix) -> None:
-        """Factorise for a new Q; numeric only if its pattern matches the last one."""
+        """Factorise for a new Q; numeric only if its pattern matches the last one. After
+        a ValueError the system refuses to solve until a refactorisation succeeds."""
+        self._ldl = None
+        try:
+            self._factorise(q_ff)
+        except ValueError:
+            self._ldl = None
+            raise
+
+    def _factorise(self, q_ff: sp.csc_matrix) -> None:
         n, rows = self._n, self._g.shape[0]
         self._q = q_ff
         q_norm = _row_sum_norm(q_ff) or 1.0
@@ -680,6 +693,8 @@ class _QuasiDefiniteLDL:
 
     def solve(self, rhs: NDArray) -> NDArray:
         """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k)."""
+        if self._ldl is None:
+            raise ValueError("the last refactorisation failed: the system is singular")
         rhs = np.asarray(rhs, dtype=np.float64)
         if rhs.ndim == 2:  # the columns one by one (qdldl solves vectors)
             return np.stack([self.solve(column) for column in rhs.T], axis=1)

@@ -570,3 +570,22 @@ def test_a_collected_solver_hands_its_symbolic_analysis_to_the_next_of_its_patte
     expected = ConformalSolver(matrix, constraints, method="lu").solve()
     assert relative_error(reused.solve(), expected) < 1e-9
     assert relative_error(alive.solve(), expected) < 1e-9
+
+
+@pytest.mark.parametrize("method", ["ldl", "lu"])
+def test_a_singular_refactorisation_is_reported_and_not_solved_with(method):
+    """Vanishing weights on the right half leave its inner vertices free."""
+    mesh = mesh_of("square")
+    constraints = sliding_boundary(mesh, 30.0, 40.0)
+    solver = ConformalSolver(conformal_energy_matrix(mesh, FAMILY), constraints, method=method)
+    right = mesh.vertices[mesh.faces].mean(axis=1).real > 0.5 * mesh.width
+    # Weights of 1e-300 there (the energy wants them positive): the same pattern, so the
+    # LDL^T path refactorises numerically, and a condition number beyond any limit.
+    matrix = conformal_energy_matrix(mesh, FAMILY, np.where(right, 1e-300, 1.0))
+    with pytest.raises(ValueError, match="singular"):
+        solver.refactor(matrix)
+    with pytest.raises(ValueError, match="refactorisation failed"):
+        solver.solve()
+    solver.refactor(conformal_energy_matrix(mesh, FAMILY))
+    fresh = ConformalSolver(conformal_energy_matrix(mesh, FAMILY), constraints).solve()
+    assert relative_error(solver.solve(), fresh) < 1e-12
