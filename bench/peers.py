@@ -9,10 +9,12 @@ each on photos of skimage.data resized to about 1 megapixel.
   (``seam_carving.resize``, backward energy, median of ``--seam-runs``; seconds per image).
   Target (issue 14): retarget at least 100x faster.
 - Whole process, batch throughput: ``retarget batch --jobs 2`` over the PNG files of a case
-  against ImageMagick ``convert IN -liquid-rescale WxH! OUT`` (liblqr), two processes at a
-  time over the same files; wall time per case, process start, decoding and encoding
-  included. Target: retarget at least 15x faster. Skipped with a message when ImageMagick
-  (with the lqr delegate) is missing: ``apt-get install imagemagick``.
+  (``--copies`` copies of each photo) against ImageMagick ``convert IN -liquid-rescale WxH!
+  OUT`` (liblqr), two processes at a time over the same files; wall time per case, process
+  start, decoding and encoding included. Also ``retarget batch`` over one image, the
+  batch's fixed cost (interpreter, imports, worker start and warm-up), and the ratio with
+  that cost taken off ours. Target: retarget at least 15x faster. Skipped with a message
+  when ImageMagick (with the lqr delegate) is missing: ``apt-get install imagemagick``.
 """
 
 from __future__ import annotations
@@ -91,21 +93,31 @@ def in_process(images: dict[str, np.ndarray], aspect: str, runs: int, seam_runs:
     return statistics.median(ours), (statistics.median(theirs) if theirs else None)
 
 
-def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: str,
-                  magick: list[str] | None) -> tuple[float, float | None]:
-    """Wall seconds of ``retarget batch --jobs 2`` and of ImageMagick, 2 at a time."""
-    inputs = folder / "in"
-    inputs.mkdir()
-    for name, image in images.items():
-        cv2.imwrite(str(inputs / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+def batch_seconds(inputs: pathlib.Path, out: pathlib.Path, aspect: str) -> float:
+    """Wall seconds of ``retarget batch --jobs 2`` over a folder, as a user runs it."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     command = [sys.executable, "-m", "retarget.cli", "batch", str(inputs), "--out-dir",
-               str(folder / "ours"), "--aspect", aspect, "--jobs", str(JOBS), "--quiet"]
+               str(out), "--aspect", aspect, "--jobs", str(JOBS), "--quiet"]
     tic = time.perf_counter()
-    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL)
-    ours = time.perf_counter() - tic
+    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - tic
+
+
+def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: str,
+                  magick: list[str] | None) -> tuple[float, float, float | None]:
+    """Wall seconds of ``retarget batch --jobs 2`` over one image and over all, and of
+    ImageMagick over all, 2 at a time."""
+    inputs, single = folder / "in", folder / "one"
+    inputs.mkdir()
+    single.mkdir()
+    for name, image in images.items():
+        cv2.imwrite(str(inputs / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    shutil.copy(inputs / f"{next(iter(images))}.png", single)
+    fixed = batch_seconds(single, folder / "ours-one", aspect)
+    ours = batch_seconds(inputs, folder / "ours", aspect)
     if magick is None:
-        return ours, None
+        return fixed, ours, None
     (folder / "magick").mkdir()
 
     def rescale(name: str) -> None:
@@ -118,7 +130,7 @@ def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: s
     tic = time.perf_counter()
     with ThreadPoolExecutor(JOBS) as pool:
         list(pool.map(rescale, images))
-    return ours, time.perf_counter() - tic
+    return fixed, ours, time.perf_counter() - tic
 
 
 def main() -> None:
@@ -127,6 +139,8 @@ def main() -> None:
     parser.add_argument("--seam-runs", type=int, default=1, help="seam-carving runs per photo")
     parser.add_argument("--no-seam", action="store_true", help="skip seam-carving")
     parser.add_argument("--no-magick", action="store_true", help="skip ImageMagick")
+    parser.add_argument("--copies", type=int, default=4,
+                        help="copies of each photo in the whole-process batches")
     args = parser.parse_args()
     seam = not args.no_seam
     if seam:
@@ -142,9 +156,10 @@ def main() -> None:
     retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")  # warm caches, JIT, cascades
     print(f"photos {', '.join(PHOTOS)} at about 1 MP; in process: medians over photos of "
           f"{args.runs} retarget / {args.seam_runs} seam-carving runs each; whole process: "
-          f"one batch of {len(PHOTOS)} PNG files per case, {JOBS} processes each side")
+          f"one batch of {len(PHOTOS) * args.copies} PNG files per case, {JOBS} processes "
+          "each side; 'fixed': retarget batch over one image")
     print(f"{'case':<14}{'retarget':>10}{'seam-carving':>14}{'faster':>9}"
-          f"{'batch':>10}{'ImageMagick':>13}{'faster':>9}")
+          f"{'fixed':>9}{'batch':>9}{'ImageMagick':>13}{'faster':>9}{'w/o fixed':>11}")
     with tempfile.TemporaryDirectory() as scratch:
         for index, (case, ratio, aspect) in enumerate(CASES):
             width, height = source_size(1.0e6, ratio)
@@ -152,13 +167,18 @@ def main() -> None:
             ours, theirs = in_process(images, aspect, args.runs, args.seam_runs, seam)
             folder = pathlib.Path(scratch) / str(index)
             folder.mkdir()
-            batch, lqr = whole_process(folder, images, aspect, magick)
+            copies = {f"{name}-{k}": image for name, image in images.items()
+                      for k in range(args.copies)}
+            fixed, batch, lqr = whole_process(folder, copies, aspect, magick)
             seam_text = (f"{theirs:13.2f}s{theirs / ours:8.0f}x" if theirs is not None
                          else f"{'-':>14}{'-':>9}")
-            lqr_text = (f"{lqr:12.2f}s{lqr / batch:8.1f}x" if lqr is not None
-                        else f"{'-':>13}{'-':>9}")
-            print(f"{case:<14}{ours * 1e3:8.1f}ms{seam_text}{batch:9.2f}s{lqr_text}",
-                  flush=True)
+            # Without the fixed cost: our marginal seconds per image after the first.
+            count = len(copies)
+            marginal = max(batch - fixed, 1e-9) / max(count - 1, 1)
+            lqr_text = (f"{lqr:12.2f}s{lqr / batch:8.1f}x{lqr / count / marginal:10.1f}x"
+                        if lqr is not None else f"{'-':>13}{'-':>9}{'-':>11}")
+            print(f"{case:<14}{ours * 1e3:8.1f}ms{seam_text}{fixed:8.2f}s{batch:8.2f}s"
+                  f"{lqr_text}", flush=True)
 
 
 if __name__ == "__main__":

@@ -530,13 +530,25 @@ def _layout(
     )
     if not estimate <= max_vertices:
         raise _TooManyVertices(estimate)
-    best: tuple[NDArray[np.int64], ...] | None = None
-    for centre in lattice.centres:
-        cells = _cells(lattice, width, height, edge, centre)
+    # The border cells of every candidate placement are clipped in one batch: the clip is
+    # a few dozen whole-array steps whatever the count (about 1 ms of a 1 MP mesh saved).
+    candidates = [_cells(lattice, width, height, edge, centre) for centre in lattice.centres]
+    if not candidates:  # pragma: no cover - every lattice has candidate centres
+        raise RuntimeError("no placement")
+    polygons = [c[4] for c in candidates]
+    areas = np.split(
+        _clipped_area(np.concatenate(polygons), np.concatenate([c[5] for c in candidates])),
+        np.cumsum([p.shape[0] for p in polygons])[:-1],
+    ) if sum(p.shape[0] for p in polygons) else [np.zeros(0)] * len(candidates)
+    best: tuple[Any, ...] | None = None
+    for (ax, ay, types, fraction, _, _, border, centre), area in zip(
+            candidates, areas, strict=True):
+        fraction = fraction.copy()
+        fraction[border] = np.clip(area / _regular_area(lattice.sides, edge), 0.0, 1.0)
+        keep = np.flatnonzero(fraction > _MIN_INSIDE_FRACTION)
+        cells = ax[keep], ay[keep], types[keep], fraction[keep], centre
         if best is None or cells[0].size < best[0].size:
             best = cells
-    if best is None:  # pragma: no cover - every lattice has candidate centres
-        raise RuntimeError("no placement")
     ax, ay, types, fraction, (px, py) = best
     kx = 2 * (ax[:, None] + lattice.offsets[types, :, 0]) - px
     ky = 2 * (ay[:, None] + lattice.offsets[types, :, 1]) - py
@@ -548,8 +560,10 @@ def _cells(
 ) -> tuple[Any, ...]:
     """The cells meeting the rectangle with the half-turn centre ``centre`` at its centre.
 
-    Returns coarse anchors ``ax, ay`` (F,), cell types (F,), inside fractions (F,) and
-    ``centre``.
+    Returns coarse anchors ``ax, ay`` (C,), cell types (C,), inside fractions (C,) (1 or
+    0, to be set at the border cells), the border cells' polygons (B, n) complex and
+    clipping boxes (B, 4) for :func:`_clipped_area`, the border cells' indices (B,) and
+    ``centre``. Cells with too small a part inside are dropped by the caller.
     """
     ux, uy = lattice.unit[0] * edge, lattice.unit[1] * edge
     px, py = centre
@@ -574,23 +588,19 @@ def _cells(
     kx = 2 * (ax[border, None] + offsets[types[border], :, 0]) - px
     ky = 2 * (ay[border, None] + offsets[types[border], :, 1]) - py
     fraction = inside.astype(np.float64)
-    if border.size:
-        # Clip in coordinates local to each cell's first vertex, for accuracy.
-        rx, ry = kx[:, :1], ky[:, :1]
-        local = (kx - rx) * ux + 1j * ((ky - ry) * uy)
-        bounds = np.concatenate(
-            [
-                -width / 2 - rx * ux,
-                width / 2 - rx * ux,
-                -height / 2 - ry * uy,
-                height / 2 - ry * uy,
-            ],
-            axis=1,
-        )
-        area = _clipped_area(local, bounds)
-        fraction[border] = np.clip(area / _regular_area(lattice.sides, edge), 0.0, 1.0)
-    keep = np.flatnonzero(fraction > _MIN_INSIDE_FRACTION)
-    return ax[keep], ay[keep], types[keep], fraction[keep], centre
+    # Clip in coordinates local to each cell's first vertex, for accuracy.
+    rx, ry = kx[:, :1], ky[:, :1]
+    local = (kx - rx) * ux + 1j * ((ky - ry) * uy)
+    bounds = np.concatenate(
+        [
+            -width / 2 - rx * ux,
+            width / 2 - rx * ux,
+            -height / 2 - ry * uy,
+            height / 2 - ry * uy,
+        ],
+        axis=1,
+    )
+    return ax, ay, types, fraction, local, bounds, border, centre
 
 
 def _clipped_area(
