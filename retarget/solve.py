@@ -33,8 +33,11 @@ solution unchanged (it vanishes on ``G x = g``; the right-hand side absorbs it),
 the constraints hold to rounding. On the pipeline's 1 MP systems (2,452 unknowns, 292
 border rows) this factorises 2 times faster than SuperLU, fills 2.6 times less, and a
 numeric refactorisation (:meth:`ConformalSolver.refactor`: new weights, same pattern)
-is 3.5 times faster. Complex problems with in-face rows, whose KKT is Hermitian
-indefinite, keep SuperLU (``method="lu"`` forces it everywhere).
+is 3.5 times faster. The symbolic analysis (AMD ordering, elimination tree) is kept per
+pattern: a refactorisation reuses it, and so does the next solver of the same pattern once
+the last one is collected (a batch's images of one size). Complex problems keep SuperLU
+(vertex constraints only: Hermitian definite, symmetric mode; in-face rows: Hermitian
+indefinite KKT); ``method="lu"`` forces it everywhere.
 
 Because the solution is linear in the prescribed values, one factorisation serves every
 re-solve with new targets (interactive dragging): :meth:`ConformalSolver.solve`.
@@ -84,6 +87,10 @@ ORDERING_CACHE_SIZE = 16
 LDL_REGULARISATION = 1e-10
 #: Most iterative refinement steps of an LDL^T solve.
 REFINEMENT_STEPS = 10
+#: Relative residual at which refinement stops. On the pipeline's systems the first LDL^T
+#: solve leaves 1e-9 to 1e-6, one step 1e-15 to 3e-11, two steps at most 4e-14, three
+#: rounding level (1e-16).
+REFINEMENT_TOLERANCE = 1e-14
 #: Factorisation methods of :class:`ConformalSolver`.
 METHODS = ("auto", "ldl", "lu")
 #: Symbolic LDL^T analyses kept per pattern for reuse (one per concurrent solve).
@@ -711,7 +718,7 @@ class _QuasiDefiniteLDL:
             if not math.isfinite(norm) or norm >= best_norm:
                 break  # refinement stalls: keep the best iterate, the check below judges
             best, best_norm = solution, norm
-            if norm <= 4 * np.finfo(float).eps * (
+            if norm <= REFINEMENT_TOLERANCE * (
                 self.system_norm * float(np.abs(solution[:n]).max(initial=0.0)) + scale_b
             ):
                 break
