@@ -1,6 +1,7 @@
 """retarget against its peers on the same photos and targets, in process and whole-process.
 
-    python bench/peers.py [--runs 3] [--seam-runs 1] [--no-seam] [--no-magick]
+    python bench/peers.py [--runs 3] [--seam-runs 1] [--copies 4] [--format jpg]
+                          [--no-seam] [--no-magick]
 
 Cases: those of bench/pipeline.py (4:3 -> 1:1, 16:9 -> 1:1, 1:1 -> 16:9, 4:3 -> 9:16),
 each on photos of skimage.data resized to about 1 megapixel.
@@ -8,13 +9,14 @@ each on photos of skimage.data resized to about 1 megapixel.
 - In process: ``retarget`` (median of ``--runs``) against PyPI ``seam-carving`` 1.1.0
   (``seam_carving.resize``, backward energy, median of ``--seam-runs``; seconds per image).
   Target (issue 14): retarget at least 100x faster.
-- Whole process, batch throughput: ``retarget batch --jobs 2`` over the PNG files of a case
-  (``--copies`` copies of each photo) against ImageMagick ``convert IN -liquid-rescale WxH!
-  OUT`` (liblqr), two processes at a time over the same files; wall time per case, process
-  start, decoding and encoding included. Also ``retarget batch`` over one image, the
-  batch's fixed cost (interpreter, imports, worker start and warm-up), and the ratio with
-  that cost taken off ours. Target: retarget at least 15x faster. Skipped with a message
-  when ImageMagick (with the lqr delegate) is missing: ``apt-get install imagemagick``.
+- Whole process, batch throughput: ``retarget batch --jobs 2`` over the files of a case
+  (``--copies`` copies of each photo, JPEG quality 95 or PNG, written in that format)
+  against ImageMagick ``convert IN -liquid-rescale WxH! OUT`` (liblqr), two processes at
+  a time over the same files; wall time per case, process start, decoding and encoding
+  included. Also ``retarget batch`` over one image, the batch's fixed cost (interpreter,
+  imports, worker start and warm-up), and the ratio with that cost taken off ours.
+  Target: retarget at least 15x faster. Skipped with a message when ImageMagick (with the
+  lqr delegate) is missing: ``apt-get install imagemagick``.
 """
 
 from __future__ import annotations
@@ -105,15 +107,16 @@ def batch_seconds(inputs: pathlib.Path, out: pathlib.Path, aspect: str) -> float
 
 
 def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: str,
-                  magick: list[str] | None) -> tuple[float, float, float | None]:
+                  magick: list[str] | None, suffix: str) -> tuple[float, float, float | None]:
     """Wall seconds of ``retarget batch --jobs 2`` over one image and over all, and of
     ImageMagick over all, 2 at a time."""
     inputs, single = folder / "in", folder / "one"
     inputs.mkdir()
     single.mkdir()
     for name, image in images.items():
-        cv2.imwrite(str(inputs / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    shutil.copy(inputs / f"{next(iter(images))}.png", single)
+        cv2.imwrite(str(inputs / f"{name}.{suffix}"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
+                    [cv2.IMWRITE_JPEG_QUALITY, 95])
+    shutil.copy(inputs / f"{next(iter(images))}.{suffix}", single)
     fixed = batch_seconds(single, folder / "ours-one", aspect)
     ours = batch_seconds(inputs, folder / "ours", aspect)
     if magick is None:
@@ -123,8 +126,8 @@ def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: s
     def rescale(name: str) -> None:
         rows, cols = images[name].shape[:2]
         width, height = target_size(cols, rows, aspect=aspect)
-        subprocess.run([*magick, str(inputs / f"{name}.png"), "-liquid-rescale",
-                        f"{width}x{height}!", str(folder / "magick" / f"{name}.png")],
+        subprocess.run([*magick, str(inputs / f"{name}.{suffix}"), "-liquid-rescale",
+                        f"{width}x{height}!", str(folder / "magick" / f"{name}.{suffix}")],
                        check=True, stdout=subprocess.DEVNULL)
 
     tic = time.perf_counter()
@@ -141,6 +144,8 @@ def main() -> None:
     parser.add_argument("--no-magick", action="store_true", help="skip ImageMagick")
     parser.add_argument("--copies", type=int, default=4,
                         help="copies of each photo in the whole-process batches")
+    parser.add_argument("--format", choices=("jpg", "png"), default="jpg",
+                        help="file format of the whole-process batches")
     args = parser.parse_args()
     seam = not args.no_seam
     if seam:
@@ -156,7 +161,8 @@ def main() -> None:
     retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")  # warm caches, JIT, cascades
     print(f"photos {', '.join(PHOTOS)} at about 1 MP; in process: medians over photos of "
           f"{args.runs} retarget / {args.seam_runs} seam-carving runs each; whole process: "
-          f"one batch of {len(PHOTOS) * args.copies} PNG files per case, {JOBS} processes "
+          f"one batch of {len(PHOTOS) * args.copies} {args.format} files per case, {JOBS} "
+          "processes "
           "each side; 'fixed': retarget batch over one image")
     print(f"{'case':<14}{'retarget':>10}{'seam-carving':>14}{'faster':>9}"
           f"{'fixed':>9}{'batch':>9}{'ImageMagick':>13}{'faster':>9}{'w/o fixed':>11}")
@@ -169,7 +175,7 @@ def main() -> None:
             folder.mkdir()
             copies = {f"{name}-{k}": image for name, image in images.items()
                       for k in range(args.copies)}
-            fixed, batch, lqr = whole_process(folder, copies, aspect, magick)
+            fixed, batch, lqr = whole_process(folder, copies, aspect, magick, args.format)
             seam_text = (f"{theirs:13.2f}s{theirs / ours:8.0f}x" if theirs is not None
                          else f"{'-':>14}{'-':>9}")
             # Without the fixed cost: our marginal seconds per image after the first.
