@@ -33,8 +33,11 @@ solution unchanged (it vanishes on ``G x = g``; the right-hand side absorbs it),
 the constraints hold to rounding. On the pipeline's 1 MP systems (2,452 unknowns, 292
 border rows) this factorises 2 times faster than SuperLU, fills 2.6 times less, and a
 numeric refactorisation (:meth:`ConformalSolver.refactor`: new weights, same pattern)
-is 3.5 times faster. Complex problems with in-face rows, whose KKT is Hermitian
-indefinite, keep SuperLU (``method="lu"`` forces it everywhere).
+is 3.5 times faster. The symbolic analysis (AMD ordering, elimination tree) is kept per
+pattern: a refactorisation reuses it, and so does the next solver of the same pattern once
+the last one is collected (a batch's images of one size). Complex problems keep SuperLU
+(vertex constraints only: Hermitian definite, symmetric mode; in-face rows: Hermitian
+indefinite KKT); ``method="lu"`` forces it everywhere.
 
 Because the solution is linear in the prescribed values, one factorisation serves every
 re-solve with new targets (interactive dragging): :meth:`ConformalSolver.solve`.
@@ -52,6 +55,7 @@ from __future__ import annotations
 import hashlib
 import math
 import threading
+import weakref
 from collections import OrderedDict
 
 import numpy as np
@@ -73,8 +77,9 @@ RESIDUAL_TOLERANCE = 1e-8
 #: singular. Over the solver, border and pipeline tests, well-posed systems measured at
 #: most 5e8 and the singular cases 4e16 and more.
 CONDITION_LIMIT = 1e12
-#: KKT sparsity patterns whose fill-reducing ordering is kept for reuse (a batch or a
-#: service sees the same mesh and border pattern for every image of one size).
+#: KKT sparsity patterns whose fill-reducing ordering (SuperLU) or symbolic analysis
+#: (LDL^T) is kept for reuse (a batch or a service sees the same mesh and border pattern
+#: for every image of one size).
 ORDERING_CACHE_SIZE = 16
 #: Regularisation ``delta`` of the quasi-definite LDL^T, relative to ``|Q|``. On the
 #: pipeline's systems 1e-10 needs the fewest refinement steps (2-3): larger ones converge
@@ -82,8 +87,14 @@ ORDERING_CACHE_SIZE = 16
 LDL_REGULARISATION = 1e-10
 #: Most iterative refinement steps of an LDL^T solve.
 REFINEMENT_STEPS = 10
+#: Relative residual at which refinement stops. On the pipeline's systems the first LDL^T
+#: solve leaves 1e-9 to 1e-6, one step 1e-15 to 3e-11, two steps at most 4e-14, three
+#: rounding level (1e-16).
+REFINEMENT_TOLERANCE = 1e-14
 #: Factorisation methods of :class:`ConformalSolver`.
 METHODS = ("auto", "ldl", "lu")
+#: Symbolic LDL^T analyses kept per pattern for reuse (one per concurrent solve).
+SYMBOLIC_PER_PATTERN = 2
 #: Relative tolerance for two duplicated constraints to count as equal.
 DUPLICATE_TOLERANCE = 1e-12
 #: Source points closer than this (relative to the mesh extent) are the same point.
@@ -226,7 +237,8 @@ class ConformalSolver:
         Raises
         ------
         ValueError
-            As the constructor, for a bad matrix or a singular system.
+            As the constructor, for a bad matrix or a singular system; after a singular
+            one, :meth:`solve` raises until a refactorisation succeeds.
         """
         checked = _check_matrix(matrix, self._constraints.vertex_count)
         quadratic = checked if self.is_complex else _real_form(checked)
@@ -458,7 +470,7 @@ class _EliminatedKKT:
                 )
             # Canonical (sorted, no duplicates): the pattern key and _kkt_matrix rely on it.
             self.g_f.sum_duplicates()
-        self.factor: _QuasiDefiniteLDL | _SuperLUKKT = (
+        self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = (
             _QuasiDefiniteLDL(self.q_ff, self.g_f) if self.method == "ldl"
             else _SuperLUKKT(self.q_ff, self.g_f)
         )
@@ -474,6 +486,7 @@ class _EliminatedKKT:
         if self.method == "ldl":
             self.factor.refactor(self.q_ff)
         else:
+            self.factor = None  # no stale factorisation after a failure
             self.factor = _SuperLUKKT(self.q_ff, self.g_f)
 
     def _split(self, quadratic: sp.csr_matrix) -> None:
@@ -514,6 +527,8 @@ class _EliminatedKKT:
         rhs = np.asarray(rhs)
         if rhs.size == 0:
             return rhs.astype(np.result_type(rhs, self.q_ff.dtype))
+        if self.factor is None:
+            raise ValueError("the last refactorisation failed: the system is singular")
         if np.iscomplexobj(rhs) and self.method == "ldl":
             return self.factor.solve(rhs.real) + 1j * self.factor.solve(rhs.imag)
         return self.factor.solve(rhs)
@@ -609,47 +624,62 @@ class _QuasiDefiniteLDL:
         self._gram_norm = _row_sum_norm(gram)
         self._g_norm = _row_sum_norm(g_f)
         self._g_t_norm = _row_sum_norm(self._g_t)
-        self._q_pattern: tuple[NDArray, NDArray] | None = None
-        self._ldl: qdldl.Solver | None = None
+        self._g_t_data = self._g_t.tocoo().data  # in the order of _Symbolic's slots
+        # The pattern's symbolic analysis: from an earlier, collected system with the same
+        # patterns of Q and G (a batch or a service sees one per image size), else new.
+        self._key = _pattern_key(q_ff, g_f)
+        self._symbolic = _take_symbolic(self._key) or _Symbolic(self._key)
+        weakref.finalize(self, _give_back_symbolic, self._symbolic)
         self.refactor(q_ff)
 
     def refactor(self, q_ff: sp.csc_matrix) -> None:
-        """Factorise for a new Q; numeric only if its pattern matches the last one."""
+        """Factorise for a new Q; numeric only if its pattern matches the last one. After
+        a ValueError the system refuses to solve until a refactorisation succeeds."""
+        self._ldl = None
+        try:
+            self._factorise(q_ff)
+        except ValueError:
+            self._ldl = None
+            raise
+
+    def _factorise(self, q_ff: sp.csc_matrix) -> None:
         n, rows = self._n, self._g.shape[0]
         self._q = q_ff
         q_norm = _row_sum_norm(q_ff) or 1.0
         self._rho = q_norm / self._g_norm**2 if rows else 0.0
         delta = LDL_REGULARISATION * q_norm
-        pattern = (q_ff.indptr, q_ff.indices)
-        numeric = self._ldl is not None and _same_pattern(pattern, self._q_pattern)
+        symbolic = self._symbolic
+        numeric = symbolic.solver is not None and _same_pattern(
+            (q_ff.indptr, q_ff.indices), symbolic.q_pattern)
         if not numeric:
-            self._assemble_pattern(q_ff)
-        # Values of the upper triangle in the COO order of _assemble_pattern, summed into
-        # the CSC slots: the pattern never depends on the values (explicit zeros stay).
+            symbolic.key = _pattern_key(q_ff, self._g)  # the pool's key of the new pattern
+            symbolic.assemble(q_ff, self._gram, self._g_t)
+        # Values of the upper triangle in the order of the symbolic slots, summed into the
+        # CSC entries: the pattern never depends on the values (explicit zeros stay).
         values = np.concatenate([
-            q_ff.data[self._q_upper],
-            self._rho * self._gram.data[self._gram_upper],
+            q_ff.data[symbolic.q_upper],
+            self._rho * self._gram.data[symbolic.gram_upper],
             self._g_t_data,
             np.zeros(n),
             np.full(rows, -delta),
         ])
         upper = sp.csc_matrix(
-            (np.bincount(self._slot, weights=values, minlength=self._indices.size),
-             self._indices, self._indptr),
+            (np.bincount(symbolic.slot, weights=values, minlength=symbolic.indices.size),
+             symbolic.indices, symbolic.indptr),
             shape=(n + rows, n + rows),
         )
         try:
             if numeric:
-                self._ldl.update(upper, upper=True)
+                symbolic.solver.update(upper, upper=True)
             else:
-                self._ldl = qdldl.Solver(upper, upper=True)
+                symbolic.solver = qdldl.Solver(upper, upper=True)
         except RuntimeError as error:
-            self._ldl = None  # qdldl's state after a failed factorisation is unusable
+            symbolic.solver = None  # qdldl's state after a failure is unusable
             raise ValueError(
                 f"the constrained system is singular ({error}): check that the constraints "
                 "are independent and pin a similarity"
             ) from None
-        self._q_pattern = pattern
+        self._ldl = symbolic.solver
         # A bound of the row-sum norm of [[H, G^T], [G, 0]].
         h_norm = q_norm + self._rho * self._gram_norm
         self.system_norm = max(h_norm + self._g_t_norm, self._g_norm)
@@ -668,29 +698,10 @@ class _QuasiDefiniteLDL:
         ):
             raise _vanishing_pivot()
 
-    def _assemble_pattern(self, q_ff: sp.csc_matrix) -> None:
-        """The CSC pattern of the upper triangle of ``[[H, G^T], [G, -delta I]]`` and the
-        slot of every contribution (Q, G^T G, G^T, the diagonal) in it. The diagonal is
-        always stored: qdldl needs it."""
-        n, rows = self._n, self._g.shape[0]
-        q_row, q_col = _csc_coordinates(q_ff)
-        self._q_upper = np.flatnonzero(q_row <= q_col)
-        gram_row, gram_col = _csc_coordinates(self._gram)
-        self._gram_upper = np.flatnonzero(gram_row <= gram_col)
-        g_t = self._g_t.tocoo()
-        self._g_t_data = g_t.data
-        diagonal = np.arange(n + rows)
-        row = np.concatenate([q_row[self._q_upper], gram_row[self._gram_upper], g_t.row,
-                              diagonal])
-        col = np.concatenate([q_col[self._q_upper], gram_col[self._gram_upper], g_t.col + n,
-                              diagonal])
-        size = n + rows
-        keys, self._slot = np.unique(col.astype(np.int64) * size + row, return_inverse=True)
-        self._indices = (keys % size).astype(np.int32)
-        self._indptr = np.searchsorted(keys // size, np.arange(size + 1)).astype(np.int32)
-
     def solve(self, rhs: NDArray) -> NDArray:
         """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k)."""
+        if self._ldl is None:
+            raise ValueError("the last refactorisation failed: the system is singular")
         rhs = np.asarray(rhs, dtype=np.float64)
         if rhs.ndim == 2:  # the columns one by one (qdldl solves vectors)
             return np.stack([self.solve(column) for column in rhs.T], axis=1)
@@ -707,7 +718,7 @@ class _QuasiDefiniteLDL:
             if not math.isfinite(norm) or norm >= best_norm:
                 break  # refinement stalls: keep the best iterate, the check below judges
             best, best_norm = solution, norm
-            if norm <= 4 * np.finfo(float).eps * (
+            if norm <= REFINEMENT_TOLERANCE * (
                 self.system_norm * float(np.abs(solution[:n]).max(initial=0.0)) + scale_b
             ):
                 break
@@ -728,6 +739,68 @@ class _QuasiDefiniteLDL:
             top += self._g_t @ (self._rho * gx + mu)
             return np.concatenate([top, gx])
         return top
+
+
+class _Symbolic:
+    """What a quasi-definite LDL^T keeps of a sparsity pattern: the CSC pattern of the
+    upper triangle of ``[[H, G^T], [G, -delta I]]``, the slot of every contribution (Q,
+    G^T G, G^T, the diagonal) in it, and the qdldl solver holding the ordering and the
+    symbolic analysis. Owned by one system at a time (:func:`_take_symbolic`)."""
+
+    def __init__(self, key: bytes):
+        self.key = key
+        self.solver: qdldl.Solver | None = None
+        self.q_pattern: tuple[NDArray, NDArray] | None = None
+
+    def assemble(self, q_ff: sp.csc_matrix, gram: sp.csc_matrix, g_t: sp.csr_matrix) -> None:
+        """The pattern for these Q, G^T G and G^T (the diagonal always stored: qdldl
+        needs it); the solver is made anew by the next factorisation."""
+        n, rows = q_ff.shape[0], g_t.shape[1]
+        self.solver = None
+        self.q_pattern = (q_ff.indptr.copy(), q_ff.indices.copy())
+        q_row, q_col = _csc_coordinates(q_ff)
+        self.q_upper = np.flatnonzero(q_row <= q_col)
+        gram_row, gram_col = _csc_coordinates(gram)
+        self.gram_upper = np.flatnonzero(gram_row <= gram_col)
+        g_coo = g_t.tocoo()
+        diagonal = np.arange(n + rows)
+        row = np.concatenate([q_row[self.q_upper], gram_row[self.gram_upper], g_coo.row,
+                              diagonal])
+        col = np.concatenate([q_col[self.q_upper], gram_col[self.gram_upper], g_coo.col + n,
+                              diagonal])
+        size = n + rows
+        keys, self.slot = np.unique(col.astype(np.int64) * size + row, return_inverse=True)
+        self.indices = (keys % size).astype(np.int32)
+        self.indptr = np.searchsorted(keys // size, np.arange(size + 1)).astype(np.int32)
+
+
+_SYMBOLIC: OrderedDict[bytes, list[_Symbolic]] = OrderedDict()
+_SYMBOLIC_LOCK = threading.Lock()
+
+
+def _take_symbolic(key: bytes) -> _Symbolic | None:
+    """A free symbolic analysis of this pattern key, removed from the pool, or None."""
+    with _SYMBOLIC_LOCK:
+        free = _SYMBOLIC.get(key)
+        if not free:
+            return None
+        symbolic = free.pop()
+        if not free:
+            del _SYMBOLIC[key]
+        return symbolic
+
+
+def _give_back_symbolic(symbolic: _Symbolic) -> None:
+    """Return the symbolic analysis of a collected system to the pool (finalizer)."""
+    if symbolic.solver is None:
+        return
+    with _SYMBOLIC_LOCK:
+        free = _SYMBOLIC.setdefault(symbolic.key, [])
+        _SYMBOLIC.move_to_end(symbolic.key)
+        if len(free) < SYMBOLIC_PER_PATTERN:
+            free.append(symbolic)
+        while len(_SYMBOLIC) > ORDERING_CACHE_SIZE:
+            _SYMBOLIC.popitem(last=False)
 
 
 def _row_sum_norm(matrix: sp.spmatrix) -> float:
