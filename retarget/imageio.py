@@ -91,6 +91,7 @@ from PIL import (
     WebPImagePlugin,
 )
 
+from retarget._validate import check_integer
 from retarget.images import check_image
 
 __all__ = [
@@ -436,8 +437,7 @@ def _as_bytes(data: object) -> bytes:
 
 
 def _check_limit(value: object, name: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    check_integer(value, name)
 
 
 def _canonical_format(format: object) -> str:

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer
 from retarget.images import check_image
 
 __all__ = [
@@ -413,8 +414,7 @@ def working_shape(shape: tuple[int, ...], max_side: int | None) -> tuple[int, in
     rows, cols = (int(v) for v in shape[:2])
     if max_side is None:
         return rows, cols
-    if not isinstance(max_side, int | np.integer) or max_side < 16:
-        raise ValueError(f"max_side must be an integer >= 16 or None, got {max_side!r}")
+    max_side = check_integer(max_side, "max_side", minimum=16)
     factor = max(rows, cols) / max_side
     if factor <= 1:
         return rows, cols

@@ -56,6 +56,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import check_integer
+
 __all__ = [
     "MAX_VERTICES",
     "MESH_KINDS",
@@ -499,11 +501,7 @@ def _check_length(name: str, value: object) -> float:
 
 
 def _check_count(name: str, value: object) -> int:
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+    return check_integer(value, name)
 
 
 def _check_mesh(mesh: object) -> None:

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from retarget._validate import check_integer
+from retarget._validate import check_integer, is_integer
 from retarget.constraints import Constraints, sliding_border, stretched_boundary
 from retarget.coordinates import FAMILIES, signed_area
 from retarget.crop import (
@@ -640,7 +640,7 @@ def target_size(
             out_w, out_h = size  # type: ignore[misc]
         except (TypeError, ValueError):
             raise ValueError(f"size must be a (width, height) pair, got {size!r}") from None
-        if any(isinstance(v, bool) or not isinstance(v, int | np.integer) for v in (out_w, out_h)):
+        if not (is_integer(out_w, minimum=-(2**62)) and is_integer(out_h, minimum=-(2**62))):
             raise ValueError(f"size must hold two integers, got {size!r}")
         out = (int(out_w), int(out_h))
     out_w, out_h = out
