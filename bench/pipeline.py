@@ -32,7 +32,7 @@ CASES = (
     ("1:1 -> 16:9", (1, 1), "16:9"),
     ("4:3 -> 9:16", (4, 3), "9:16"),
 )
-STAGES = ("importance", "mesh", "solve", "render", "total")
+STAGES = ("importance", "mesh", "solve", "crop", "render", "total")
 SIZES = (("1 MP", 1.0e6), ("12 MP", 12.0e6))
 
 
@@ -65,7 +65,7 @@ def remap_seconds(runs: int = 50) -> float:
     return statistics.median(times)
 
 
-def time_case(image: np.ndarray, aspect: str, runs: int) -> dict[str, float]:
+def time_case(image: np.ndarray, aspect: str, runs: int, crop: str) -> dict[str, float]:
     """Median stage times (seconds), stiffening rounds and flips of ``retarget`` over runs,
     and ``remap``, the median bare remap measured between the runs (the machine's speed
     drifts within a run, so each case gets its own baseline)."""
@@ -74,9 +74,9 @@ def time_case(image: np.ndarray, aspect: str, runs: int) -> dict[str, float]:
         stages["remap"].append(remap_seconds(9))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            result = retarget(image, aspect=aspect)
+            result = retarget(image, aspect=aspect, crop=crop)
         for key in STAGES:
-            stages.setdefault(key, []).append(result.timings[key])
+            stages.setdefault(key, []).append(result.timings.get(key, 0.0))
         stages.setdefault("rounds", []).append(result.diagnostics["stiffening_rounds"])
         stages.setdefault("flipped", []).append(result.diagnostics["flipped_faces"])
     return {key: statistics.median(values) for key, values in stages.items()}
@@ -87,11 +87,14 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3, help="runs per 1 MP photo")
     parser.add_argument("--big-runs", type=int, default=1, help="runs per 12 MP photo")
     parser.add_argument("--no-big", action="store_true", help="skip the 12 MP cases")
+    parser.add_argument("--crop", default="auto",
+                        help="crop of retarget(): auto (the default), none or a fraction; "
+                        "'crop' is the time of the crop candidates' solves")
     args = parser.parse_args()
     # Warm caches (element matrices, JIT, cascades) before anything is timed.
     retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")
     print(f"OpenCV threads {cv2.getNumThreads()}; bare 1 MP remap measured between runs; "
-          f"photos {', '.join(PHOTOS)}; medians over {args.runs} runs "
+          f"crop={args.crop}; photos {', '.join(PHOTOS)}; medians over {args.runs} runs "
           f"(1 MP) / {args.big_runs} (12 MP), then over photos; times in bare remaps")
     header = "".join(f"{s:>11}" for s in STAGES)
     for label, pixels in SIZES:
@@ -103,7 +106,8 @@ def main() -> None:
         reference = None
         for case, ratio, aspect in CASES:
             width, height = source_size(pixels, ratio)
-            per_photo = [time_case(photo(name, width, height), aspect, runs) for name in PHOTOS]
+            per_photo = [time_case(photo(name, width, height), aspect, runs, args.crop)
+                         for name in PHOTOS]
             median = {k: statistics.median(p[k] for p in per_photo) for k in per_photo[0]}
             remap = median["remap"]
             relative = median["total"] / remap
