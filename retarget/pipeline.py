@@ -301,8 +301,8 @@ def retarget(
         weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * protected
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
     if (out_width, out_height) == (cols, rows):
-        return _identity_result(source, grid, importance_small, weights, edge, timings,
-                                started, interpolation, accuracy)
+        return _identity_result(source, grid, importance_small, weights, edge, float(floor),
+                                timings, started, interpolation, accuracy)
 
     tic = time.perf_counter()
     deformed, weights, matrix, rounds = _solve_without_foldovers(
@@ -690,6 +690,7 @@ def _identity_result(
     importance: NDArray[np.float32],
     weights: NDArray[np.float64],
     edge: float,
+    floor: float,
     timings: dict[str, float],
     started: float,
     interpolation: str,
@@ -713,7 +714,7 @@ def _identity_result(
             "max_iterations", "stiffening_rounds")
     diagnostics = {
         "shortcut": "identity", **dict.fromkeys(none, 0), "mean_iterations": 0.0,
-        "crop": 0.0, "cell": float(edge), "faces": int(grid.faces.shape[0]),
+        "crop": 0.0, "floor": floor, "cell": float(edge), "faces": int(grid.faces.shape[0]),
         "vertices": int(grid.vertices.shape[0]),
     }
     return RetargetResult(

@@ -50,8 +50,9 @@ def test_own_aspect_returns_a_copy_and_says_so(photo, boundary):
 
 def test_the_importance_mesh_and_weights_are_those_of_a_full_run(photo):
     rows, cols = photo.shape[:2]
-    same = retarget(photo, size=(cols, rows))
-    full = retarget(photo, size=(cols - 1, rows))  # one pixel narrower: solved, rendered
+    # The same floor for both (floor="auto" lowers it as soon as the proportions change).
+    same = retarget(photo, size=(cols, rows), floor=0.02)
+    full = retarget(photo, size=(cols - 1, rows), floor=0.02)  # solved and rendered
     assert "shortcut" not in full.diagnostics and full.energy > 0
     assert full.diagnostics["stiffening_rounds"] == 0  # so its weights are the first ones
     np.testing.assert_array_equal(same.importance, full.importance)
