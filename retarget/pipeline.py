@@ -361,6 +361,10 @@ FOLDOVER_ROUNDS = 8
 FOLDOVER_STIFFENING = 4.0
 #: Faces squeezed under this fraction of the plain stretch's area are about to fold.
 FOLDOVER_NEAR_AREA = 0.25
+#: Faces squeezed under this fraction of the plain stretch's area count as folded: their
+#: shape is gone (sigma ratios of 10 and more measured) and the renderer's inversion is
+#: ill-conditioned there (a chelsea 1:1 solve left such a cell a pixel it could not invert).
+FOLDOVER_CRUSHED_AREA = 0.12
 #: Most a face about to fold is stiffened by in one round (by ``NEAR_AREA / area ratio``).
 FOLDOVER_NEAR_STIFFENING = 4.0
 #: Half width, in cell edges, of the band across the squeeze through each fold.
@@ -445,7 +449,8 @@ def _solve_without_foldovers(
         else:
             solver.refactor(matrix)
         deformed = solver.solve()
-        return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height)
+        return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height,
+                                                 FOLDOVER_CRUSHED_AREA * plain_area)
 
     deformed, matrix, folded = attempt(weights)
     while folded.any() and rounds < FOLDOVER_ROUNDS:
@@ -572,10 +577,12 @@ def _near_any(
 
 
 def _relevant_folds(
-    polygons: NDArray[np.complex128], target_width: float, target_height: float
+    polygons: NDArray[np.complex128], target_width: float, target_height: float,
+    minimum_area: NDArray[np.float64] | float = 0.0,
 ) -> NDArray[np.bool_]:
-    """Faces with non-positive signed area whose bounding box meets the open target."""
-    folded = signed_area(polygons) <= 0
+    """Faces whose signed area is at most ``minimum_area`` (non-positive: folded) and whose
+    bounding box meets the open target."""
+    folded = signed_area(polygons) <= minimum_area
     x, y = polygons.real, polygons.imag
     meets = (
         (x.max(axis=1) > 0) & (x.min(axis=1) < target_width)
