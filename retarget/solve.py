@@ -105,6 +105,10 @@ class ConformalSolver:
         ``"auto"``: LDL^T for real (coordinate, sliding) problems, SuperLU for complex
         ones; ``"lu"``: SuperLU always; ``"ldl"``: LDL^T, a ``ValueError`` for complex
         problems.
+    extra : (2V, 2V) real sparse matrix, optional
+        A symmetric PSD quadratic term on ``[Re w; Im w]`` added to the real form of
+        ``matrix`` (e.g. :func:`retarget.lines.line_energy_matrix`, which is real but not
+        complex linear); real problems only. Kept by :meth:`refactor`.
 
     Raises
     ------
@@ -125,6 +129,7 @@ class ConformalSolver:
         matrix: ArrayLike | sp.spmatrix,
         constraints: Constraints,
         method: str = "auto",
+        extra: sp.spmatrix | None = None,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -135,6 +140,7 @@ class ConformalSolver:
             )
         self._constraints = constraints
         self._matrix = _check_matrix(matrix, constraints.vertex_count)
+        self._extra = _check_extra(extra, constraints)
         if len(constraints) == 0:
             raise ValueError(
                 "constraints must not be empty: the energy is minimal on any similarity"
@@ -194,7 +200,7 @@ class ConformalSolver:
             )
             similarity = _real_similarities(constraints)
             self._check_rank(similarity, 4, "enough coordinates to pin a similarity")
-            quadratic = _real_form(self._matrix)
+            quadratic = _real_form(self._matrix, self._extra)
         if self.is_complex and method == "ldl":
             raise ValueError(
                 "method 'ldl' needs a real problem (coordinate or row constraints); "
@@ -229,7 +235,7 @@ class ConformalSolver:
             As the constructor, for a bad matrix or a singular system.
         """
         checked = _check_matrix(matrix, self._constraints.vertex_count)
-        quadratic = checked if self.is_complex else _real_form(checked)
+        quadratic = checked if self.is_complex else _real_form(checked, self._extra)
         self._core.refactor(quadratic)
         self._matrix = checked
         self._schur = None
@@ -783,10 +789,36 @@ def _condition_probe(solve, size: int, dtype: np.dtype) -> float:
     return growth if math.isfinite(growth) else math.inf
 
 
-def _real_form(matrix: sp.csr_matrix) -> sp.csr_matrix:
-    """``[[A, -B], [B, A]]`` for ``matrix = A + iB``: (2V, 2V) real symmetric."""
+def _real_form(matrix: sp.csr_matrix, extra: sp.csr_matrix | None = None) -> sp.csr_matrix:
+    """``[[A, -B], [B, A]]`` for ``matrix = A + iB``, plus ``extra``: (2V, 2V) real
+    symmetric."""
     a, b = matrix.real, matrix.imag
-    return sp.bmat([[a, -b], [b, a]], format="csr")
+    form = sp.bmat([[a, -b], [b, a]], format="csr")
+    return form if extra is None else (form + extra).tocsr()
+
+
+def _check_extra(extra: sp.spmatrix | None, constraints: Constraints) -> sp.csr_matrix | None:
+    """The extra real quadratic term of :class:`ConformalSolver`, checked."""
+    if extra is None:
+        return None
+    if constraints.is_complex:
+        raise ValueError(
+            "extra needs a real problem (coordinate or row constraints): a real quadratic "
+            "term is not complex linear")
+    size = 2 * constraints.vertex_count
+    try:
+        result = sp.csr_matrix(extra, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"extra must be a ({size}, {size}) real matrix: {error}") from None
+    if result.shape != (size, size):
+        raise ValueError(f"extra must have shape ({size}, {size}), got {result.shape}")
+    if result.nnz and not np.all(np.isfinite(result.data)):
+        raise ValueError("extra must be finite")
+    asymmetry = abs(result - result.T)
+    scale = float(abs(result).max()) if result.nnz else 0.0
+    if asymmetry.nnz and asymmetry.max() > 1e-10 * scale:
+        raise ValueError("extra must be symmetric")
+    return result
 
 
 def _kkt_matrix(

@@ -1,0 +1,497 @@
+"""Straight lines stay straight: detected line segments and a bending energy on them.
+
+A conformal warp bends lines: a horizon or a pole passing near a salient object bows by
+several pixels where the squeeze concentrates beside the object. This module
+
+1. finds the long straight segments of the working image (:func:`detect_lines`: OpenCV's
+   line segment detector, collinear pieces merged, segments inside important objects
+   dropped: the face weights already keep those), and
+2. adds a quadratic penalty on their bending to the energy (:func:`line_energy_matrix`),
+   so the solve stays one linear system, and
+3. measures how far each segment's image departs from a straight line
+   (:func:`line_bending`).
+
+The bending energy
+------------------
+Each segment ``p -> q`` is sampled at ``n`` equally spaced points ``s_k`` (spacing ``h``,
+about half a cell edge). Their images ``f(s_k) = B_k w`` are linear in the deformed
+vertices ``w`` through the barycentric coordinates of the faces holding them: the same
+rows as the point constraints (:func:`retarget.constraints.point_constraints`). The term
+is
+
+    ``E_lines(w) = weight * A * sum_k (n . (f(s_{k-1}) - 2 f(s_k) + f(s_{k+1})) / h)^2``
+
+with ``n`` the unit normal of the *source* segment and ``A`` the area of one face. Why
+that form:
+
+- Second differences vanish on every real affine map of the samples (equal spacing), so
+  the term does not fight the global squeeze: a line may stretch or shrink along itself,
+  and the rectangle-to-rectangle stretch costs nothing.
+- Only the component across the source direction counts, so a non-uniform stretch
+  along the line (unequal spacing of the images) is free: only turning is charged.
+  Measuring across the *original* direction, not the deformed one, keeps the term
+  quadratic (one linear solve, no iteration). A straight image line is free whatever its
+  rotation (its second differences vanish); on a line rotated by theta, a bend is seen
+  at ``cos theta`` of its size and an uneven stretch at ``sin theta``, both negligible
+  for the mild rotations of a retargeting (a few degrees).
+- ``(n . d_k) / h`` is the turning angle between consecutive chords (to first order),
+  and ``A`` a face's area, so ``weight = 1`` charges a turn of theta at one sample like a
+  face of weight 1 distorted by theta in the conformal energy: ``weight`` is on the scale
+  of the face weights, and the term is invariant to the image's resolution.
+
+The projection on ``n`` is real linear, not complex linear, so the term is a real
+symmetric PSD ``(2V, 2V)`` matrix on ``[Re w; Im w]`` (the real form in which
+:mod:`retarget.solve` solves the sliding border), ``R^T R`` for the rows ``R`` above.
+Being PSD, it cannot create a null direction: the null space of the sum is the
+intersection of the null spaces, so the constrained system stays non-singular.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+from numpy.typing import ArrayLike, NDArray
+
+from retarget.constraints import point_constraints
+from retarget.coordinates import FAMILIES
+from retarget.mesh import Mesh
+
+__all__ = [
+    "LINE_MODES",
+    "check_lines",
+    "detect_lines",
+    "line_bending",
+    "line_energy_matrix",
+    "line_operator",
+    "merge_collinear",
+]
+
+#: Values of the ``lines`` switch.
+LINE_MODES = ("auto", "none")
+#: Default shortest segment kept, as a fraction of the image's longer side.
+DEFAULT_MIN_LENGTH = 0.15
+#: Default weight of the bending term (on the scale of the face weights, see the module).
+DEFAULT_WEIGHT = 4.0
+#: Shortest piece the fast line detector reports, working pixels.
+PIECE_LENGTH = 6
+#: Largest distance of an edge point from its fitted piece, working pixels.
+FLD_DISTANCE = 1.414
+#: Canny thresholds of the fast line detector: the contrast a piece needs.
+CANNY_LOW, CANNY_HIGH = 50.0, 50.0
+#: Two pieces are collinear if their directions differ by at most this (degrees) ...
+MERGE_ANGLE = 3.0
+#: ... each one's endpoints lie this close to the other's line (working pixels) ...
+MERGE_OFFSET = 2.0
+#: ... and the gap between them is at most this fraction of the image's longer side
+#: (LSD breaks a thin line over texture into pieces of a few pixels).
+MERGE_GAP = 0.06
+#: A merged line's pieces cover at least this fraction of it.
+MERGE_COVERAGE = 0.5
+#: A segment is inside an object when more than this fraction of it has importance at
+#: least ``object_level``.
+INSIDE_FRACTION = 0.5
+#: Distance from a segment at which its sides' importance is read: at least this many
+#: pixels, and this fraction of the longer side.
+INSIDE_OFFSET = 3.0
+INSIDE_OFFSET_FRACTION = 0.015
+#: Most segments kept, the longest: a texture of straight edges (brick) yields dozens,
+#: each adding fill to the factorisation.
+MAX_LINES = 32
+#: Samples per cell edge of the bending term.
+SAMPLES_PER_EDGE = 2.0
+#: Samples per cell edge of the bending measure (:func:`line_bending`).
+MEASURE_SAMPLES_PER_EDGE = 3.0
+
+
+def check_lines(lines: str, min_length: float, weight: float) -> str:
+    """Validate the line options of :func:`retarget.retarget`; returns ``lines``.
+
+    Raises
+    ------
+    ValueError
+        Naming ``lines``, ``line_min_length`` or ``line_weight``.
+    """
+    if not isinstance(lines, str) or lines not in LINE_MODES:
+        raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
+    if isinstance(min_length, bool) or not isinstance(
+            min_length, int | float | np.integer | np.floating) or not (
+            math.isfinite(min_length) and 0 < min_length <= 1):
+        raise ValueError(
+            f"line_min_length must be a fraction of the longer side in (0, 1], got "
+            f"{min_length!r}")
+    if isinstance(weight, bool) or not isinstance(
+            weight, int | float | np.integer | np.floating) or not (
+            math.isfinite(weight) and weight >= 0):
+        raise ValueError(f"line_weight must be a finite number >= 0, got {weight!r}")
+    return lines
+
+
+def detect_lines(
+    image: ArrayLike,
+    *,
+    min_length: float = DEFAULT_MIN_LENGTH,
+    importance: ArrayLike | None = None,
+    object_level: float = 0.5,
+    max_lines: int = MAX_LINES,
+) -> NDArray[np.complex128]:
+    """Long straight segments of an image, collinear pieces merged, objects left out.
+
+    Pieces come from OpenCV's fast line detector
+    (:func:`cv2.ximgproc.createFastLineDetector`), are merged by :func:`merge_collinear`,
+    and kept when at least ``min_length`` long.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, 3) array
+        uint8 (or any dtype, scaled to uint8 by its range); RGB is converted to gray.
+    min_length : float
+        Shortest segment kept, as a fraction of the longer side, in (0, 1].
+    importance : (H, W) array, optional
+        Importance in [0, 1] at the image's resolution; segments lying mostly
+        (:data:`INSIDE_FRACTION`) with importance ``>= object_level`` on both sides (a
+        few pixels away, :data:`INSIDE_OFFSET`) are inside an object and dropped.
+    object_level : float
+        Importance from which a pixel is part of an object.
+    max_lines : int
+        Most segments returned (the longest).
+
+    Returns
+    -------
+    segments : (N, 2) complex array
+        Endpoints ``x + iy`` in pixel-centre coordinates of ``image`` (pixel ``(r, c)``
+        at ``c + i r``), longest first.
+
+    Raises
+    ------
+    ValueError
+        Naming ``image``, ``min_length`` or ``importance``.
+    """
+    gray = _gray_uint8(image)
+    if isinstance(min_length, bool) or not isinstance(
+            min_length, int | float | np.integer | np.floating) or not (
+            math.isfinite(min_length) and 0 < min_length <= 1):
+        raise ValueError(f"min_length must be in (0, 1], got {min_length!r}")
+    if importance is not None:
+        level = np.asarray(importance, dtype=np.float32)
+        if level.shape != gray.shape:
+            raise ValueError(
+                f"importance must have the image's shape {gray.shape}, got {level.shape}")
+    side = float(max(gray.shape))
+    # The fast line detector (Canny edges fitted by lines; its Canny thresholds are the
+    # confidence) finds thin lines over texture in pieces, 7-11 ms on a 256 x 192 working
+    # image; LSD at that scale missed a third of them (bench/lines.py scenes).
+    detector = cv2.ximgproc.createFastLineDetector(
+        PIECE_LENGTH, FLD_DISTANCE, CANNY_LOW, CANNY_HIGH, 3, False)
+    found = detector.detect(gray)
+    if found is None:
+        return np.zeros((0, 2), np.complex128)
+    ends = found.reshape(-1, 4).astype(np.float64)
+    pieces = np.stack([ends[:, 0] + 1j * ends[:, 1], ends[:, 2] + 1j * ends[:, 3]], axis=1)
+    segments = merge_collinear(pieces, MERGE_GAP * side)
+    segments = segments[np.abs(segments[:, 1] - segments[:, 0]) >= min_length * side]
+    if importance is not None and segments.size:
+        offset = max(INSIDE_OFFSET, INSIDE_OFFSET_FRACTION * side)
+        segments = segments[_inside_fraction(segments, level >= object_level, offset)
+                            <= INSIDE_FRACTION]
+    order = np.argsort(-np.abs(segments[:, 1] - segments[:, 0]), kind="stable")
+    return segments[order[:max_lines]]
+
+
+def merge_collinear(
+    segments: ArrayLike,
+    max_gap: float,
+    *,
+    max_angle: float = MERGE_ANGLE,
+    max_offset: float = MERGE_OFFSET,
+    min_coverage: float = MERGE_COVERAGE,
+) -> NDArray[np.complex128]:
+    """Merge chains of collinear segments into one segment each.
+
+    Two segments are linked when their directions differ by at most ``max_angle``
+    degrees, each one's endpoints lie within ``max_offset`` of the other's line, and the
+    gap between them along the line is at most ``max_gap``. Every connected group becomes
+    the segment through its length-weighted centroid, along its principal axis (the
+    pieces taken as uniform mass), spanning the projections of all its endpoints, if its
+    pieces cover at least ``min_coverage`` of that span (else its longest piece stands
+    for it).
+
+    Parameters
+    ----------
+    segments : (N, 2) complex array
+        Endpoints.
+    max_gap : float
+        Largest gap bridged, in the units of the endpoints.
+    max_angle, max_offset : float
+        Angle (degrees) and offset tolerances.
+    min_coverage : float
+        Least fraction of a merged span covered by its pieces.
+
+    Returns
+    -------
+    merged : (M, 2) complex array, M <= N
+    """
+    seg = np.asarray(segments, dtype=np.complex128).reshape(-1, 2)
+    if seg.shape[0] < 2:
+        return seg.copy()
+    vector = seg[:, 1] - seg[:, 0]
+    length = np.abs(vector)
+    unit = vector / np.maximum(length, 1e-12)
+    axis = unit**2  # the doubled angle: u and -u are the same direction
+    # Candidate pairs: directions within max_angle, found by sorting on the angle (a
+    # window on the circle) instead of comparing all N^2 pairs.
+    angle = np.angle(axis) / 2  # in (-pi/2, pi/2]
+    order = np.argsort(angle)
+    tolerance = math.radians(max_angle)
+    wrapped = np.concatenate([angle[order], angle[order] + math.pi])
+    reach = np.searchsorted(wrapped, angle[order] + tolerance, side="right")
+    span = reach - np.arange(order.size) - 1  # later neighbours within the tolerance
+    first = np.repeat(np.arange(order.size), span)
+    second = (np.arange(span.sum()) - np.repeat(np.cumsum(span) - span, span)
+              + first + 1) % order.size
+    i, j = order[first], order[second]
+    keep = i != j
+    i, j = i[keep], j[keep]
+    # Each one's endpoints in the frame of the other (along = real, across = imag).
+    ij = (seg[j] - seg[i, 0][:, None]) * np.conj(unit[i])[:, None]
+    ji = (seg[i] - seg[j, 0][:, None]) * np.conj(unit[j])[:, None]
+    off_ij = np.abs(ij.imag).max(axis=1)
+    off_ji = np.abs(ji.imag).max(axis=1)
+    near = (np.minimum(off_ij, off_ji) <= max_offset) & (
+        np.maximum(off_ij, off_ji) <= 2 * max_offset)
+    gap = np.maximum(ij.real.min(axis=1) - length[i], -ij.real.max(axis=1))
+    linked = near & (gap <= max_gap)
+    count = seg.shape[0]
+    graph = sp.csr_matrix((np.ones(int(linked.sum())), (i[linked], j[linked])),
+                          shape=(count, count))
+    groups, label = csgraph.connected_components(graph, directed=False)
+    # Principal axis of each group's pieces as uniform mass (the second moment of a piece
+    # of length L about c is (m - c)^2 + L^2 u^2 / 12 in complex form): a long chain's
+    # direction comes from its span, not from its pieces' noisy tilts.
+    total = np.bincount(label, weights=length, minlength=groups)
+    middle = seg.mean(axis=1)
+    centre = _group_sum(label, length * middle, groups) / total
+    moment = _group_sum(label, length * ((middle - centre[label]) ** 2
+                                         + length**2 * axis / 12), groups)
+    direction = np.sqrt(moment)
+    direction /= np.maximum(np.abs(direction), 1e-12)
+    along = ((seg - centre[label][:, None]) * np.conj(direction[label])[:, None]).real
+    by_group = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[by_group], np.arange(groups))
+    low = np.minimum.reduceat(along.min(axis=1)[by_group], starts)
+    high = np.maximum.reduceat(along.max(axis=1)[by_group], starts)
+    merged = centre[:, None] + direction[:, None] * np.stack([low, high], axis=1)
+    # A chain of pieces covering little of its span is texture, not a line: its longest
+    # piece stands for it. Single pieces are kept as they are.
+    longest = np.lexsort((-length, label))[starts]
+    single = np.bincount(label, minlength=groups) == 1
+    sparse = total < min_coverage * (high - low)
+    merged[single | sparse] = seg[longest[single | sparse]]
+    return merged
+
+
+def _group_sum(label: NDArray[np.intp], values: NDArray[np.complex128], groups: int
+               ) -> NDArray[np.complex128]:
+    """Sum of complex values per group label."""
+    return (np.bincount(label, weights=values.real, minlength=groups)
+            + 1j * np.bincount(label, weights=values.imag, minlength=groups))
+
+
+def line_operator(
+    mesh: Mesh, segments: ArrayLike, coordinates: str = "mean_value",
+    samples_per_edge: float = SAMPLES_PER_EDGE,
+) -> tuple[sp.csr_matrix, NDArray[np.intp], NDArray[np.complex128]]:
+    """Barycentric rows of equally spaced samples along each segment.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    segments : (N, 2) complex array
+        Endpoints in the mesh's coordinates, inside it.
+    coordinates : str
+        Barycentric family (that of the energy).
+    samples_per_edge : float
+        Sample density: at least 3 samples per segment, spacing at most
+        ``mesh.edge / samples_per_edge``.
+
+    Returns
+    -------
+    operator : (P, V) float sparse matrix
+        ``operator @ w`` are the images of the samples under the deformation ``w``.
+    start : (N + 1,) int array
+        Samples of segment k are rows ``start[k]:start[k + 1]``, in order from its
+        first endpoint.
+    points : (P,) complex array
+        The samples.
+    """
+    if coordinates not in FAMILIES:
+        raise ValueError(f"coordinates must be one of {FAMILIES}, got {coordinates!r}")
+    seg = _segments(segments)
+    length = np.abs(seg[:, 1] - seg[:, 0])
+    counts = np.maximum(3, np.ceil(length * samples_per_edge / mesh.edge).astype(np.intp) + 1)
+    start = np.concatenate([[0], np.cumsum(counts)])
+    owner = np.repeat(np.arange(seg.shape[0]), counts)
+    t = (np.arange(start[-1]) - start[owner]) / (counts[owner] - 1)
+    points = seg[owner, 0] + t * (seg[owner, 1] - seg[owner, 0])
+    # Keep samples on the mesh when an endpoint sits on the image border.
+    points = np.clip(points.real, 0, mesh.width) + 1j * np.clip(points.imag, 0, mesh.height)
+    if points.size == 0:
+        return sp.csr_matrix((0, mesh.vertices.shape[0])), start, points
+    rows = point_constraints(mesh, points, points, coordinates).operator
+    return sp.csr_matrix(rows.real), start, points
+
+
+def line_energy_matrix(
+    mesh: Mesh,
+    segments: ArrayLike,
+    coordinates: str = "mean_value",
+    weight: float = DEFAULT_WEIGHT,
+) -> sp.csr_matrix:
+    """The bending energy of the segments as a real ``(2V, 2V)`` PSD matrix.
+
+    ``x^T M x`` with ``x = [Re w; Im w]`` is ``weight * A * sum_k (n . d_k / h)^2`` over
+    the second differences ``d_k`` of each segment's sample images (see the module).
+
+    Parameters
+    ----------
+    mesh : Mesh
+    segments : (N, 2) complex array
+        Endpoints in the mesh's coordinates; zero-length segments are skipped.
+    coordinates : str
+        Barycentric family of the energy.
+    weight : float
+        Weight of the term, >= 0.
+
+    Returns
+    -------
+    matrix : (2V, 2V) float sparse csr matrix
+        Symmetric positive semi-definite; zero on every real affine map.
+    """
+    if isinstance(weight, bool) or not math.isfinite(weight) or weight < 0:
+        raise ValueError(f"weight must be a finite number >= 0, got {weight!r}")
+    count = mesh.vertices.shape[0]
+    seg = _segments(segments)
+    seg = seg[np.abs(seg[:, 1] - seg[:, 0]) > 1e-9 * mesh.edge]
+    if seg.shape[0] == 0 or weight == 0:
+        return sp.csr_matrix((2 * count, 2 * count))
+    operator, start, _ = line_operator(mesh, seg, coordinates)
+    counts = np.diff(start)
+    owner = np.repeat(np.arange(seg.shape[0]), counts - 2)
+    # Middle sample of every second difference, in global sample numbering.
+    interior = np.ones(start[-1], dtype=bool)
+    interior[start[:-1]] = interior[start[1:] - 1] = False
+    middle = np.flatnonzero(interior)
+    spacing = np.abs(seg[:, 1] - seg[:, 0]) / (counts - 1)
+    scale = math.sqrt(weight * mesh.face_area) / spacing[owner]
+    rows = np.repeat(np.arange(middle.size), 3)
+    cols = np.stack([middle - 1, middle, middle + 1], axis=1).ravel()
+    values = (scale[:, None] * np.array([1.0, -2.0, 1.0])).ravel()
+    second = sp.csr_matrix((values, (rows, cols)), shape=(middle.size, operator.shape[0]))
+    db = (second @ operator).tocsr()
+    direction = (seg[:, 1] - seg[:, 0]) / np.abs(seg[:, 1] - seg[:, 0])
+    normal = 1j * direction[owner]
+    rows_real = sp.hstack([sp.diags(normal.real) @ db, sp.diags(normal.imag) @ db],
+                          format="csr")
+    matrix = (rows_real.T @ rows_real).tocsr()
+    return ((matrix + matrix.T) * 0.5).tocsr()  # exactly symmetric
+
+
+def line_bending(
+    mesh: Mesh,
+    deformed: ArrayLike,
+    segments: ArrayLike,
+    coordinates: str = "mean_value",
+) -> NDArray[np.float64]:
+    """Largest deviation of each segment's image from the chord between its end images.
+
+    The segment is sampled densely (:data:`MEASURE_SAMPLES_PER_EDGE` per cell edge) and
+    mapped by the deformation's barycentric interpolant, the map the renderer inverts.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    deformed : (V,) complex array
+        Deformed vertices.
+    segments : (N, 2) complex array
+        Endpoints in the mesh's coordinates.
+    coordinates : str
+        Barycentric family of the deformation.
+
+    Returns
+    -------
+    bending : (N,) float array
+        In the units of ``deformed`` (output pixels in the pipeline).
+    """
+    seg = _segments(segments)
+    w = np.asarray(deformed, dtype=np.complex128)
+    if w.shape != (mesh.vertices.shape[0],):
+        raise ValueError(
+            f"deformed must have shape ({mesh.vertices.shape[0]},), got {w.shape}")
+    if seg.shape[0] == 0:
+        return np.zeros(0)
+    operator, start, _ = line_operator(mesh, seg, coordinates, MEASURE_SAMPLES_PER_EDGE)
+    images = operator @ w
+    owner = np.repeat(np.arange(seg.shape[0]), np.diff(start))
+    first, last = images[start[:-1]], images[start[1:] - 1]
+    chord = last - first
+    unit = chord / np.maximum(np.abs(chord), 1e-12)
+    across = np.abs(((images - first[owner]) * np.conj(unit[owner])).imag)
+    return np.maximum.reduceat(across, start[:-1])
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def _segments(segments: ArrayLike) -> NDArray[np.complex128]:
+    try:
+        seg = np.asarray(segments, dtype=np.complex128)
+    except (TypeError, ValueError):
+        raise ValueError("segments must be an (N, 2) complex array") from None
+    if seg.size == 0:
+        return np.zeros((0, 2), np.complex128)
+    if seg.ndim != 2 or seg.shape[1] != 2 or not np.all(np.isfinite(seg)):
+        raise ValueError(f"segments must be a finite (N, 2) complex array, got {seg.shape}")
+    return seg
+
+
+def _gray_uint8(image: ArrayLike) -> NDArray[np.uint8]:
+    array = np.asarray(image)
+    if array.ndim == 3 and array.shape[2] in (3, 4):
+        array = array[..., :3].astype(np.float32)
+        array = array @ np.array([0.299, 0.587, 0.114], np.float32)
+    if array.ndim != 2 or min(array.shape) < 2:
+        raise ValueError(f"image must be a (H, W) or (H, W, 3) array, got {array.shape}")
+    if array.dtype == np.uint8:
+        return np.ascontiguousarray(array)
+    values = array.astype(np.float32)
+    if not np.all(np.isfinite(values)):
+        raise ValueError("image must be finite")
+    low, high = float(values.min()), float(values.max())
+    top = 255.0 if high > 1.0 else 1.0
+    low = min(low, 0.0)
+    return np.clip((values - low) * (255.0 / max(top - low, 1e-12)) + 0.5, 0, 255).astype(
+        np.uint8)
+
+
+def _inside_fraction(segments: NDArray[np.complex128], solid: NDArray[np.bool_],
+                     offset: float) -> NDArray[np.float64]:
+    """Fraction of each segment's length (sampled every pixel) with ``solid`` pixels on
+    both sides, ``offset`` pixels away: a line drawn over plain ground is salient itself,
+    so its own pixels do not say it is inside an object."""
+    length = np.abs(segments[:, 1] - segments[:, 0])
+    counts = np.maximum(2, np.ceil(length).astype(np.intp) + 1)
+    owner = np.repeat(np.arange(segments.shape[0]), counts)
+    start = np.concatenate([[0], np.cumsum(counts)])
+    t = (np.arange(start[-1]) - start[owner]) / (counts[owner] - 1)
+    points = segments[owner, 0] + t * (segments[owner, 1] - segments[owner, 0])
+    normal = 1j * (segments[:, 1] - segments[:, 0]) / np.maximum(length, 1e-12)
+    both = np.ones(points.size, dtype=bool)
+    for side in (-1.0, 1.0):
+        shifted = points + side * offset * normal[owner]
+        col = np.clip(np.round(shifted.real).astype(np.intp), 0, solid.shape[1] - 1)
+        row = np.clip(np.round(shifted.imag).astype(np.intp), 0, solid.shape[0] - 1)
+        both &= solid[row, col]
+    return np.bincount(owner, weights=both, minlength=segments.shape[0]) / counts

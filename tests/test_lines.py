@@ -1,0 +1,285 @@
+"""Straight lines: detection, the bending energy as a theorem, the solve with it
+(:mod:`retarget.lines`, the ``extra`` term of :class:`retarget.solve.ConformalSolver`)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from retarget.constraints import point_constraints, sliding_border
+from retarget.energy import conformal_energy_matrix
+from retarget.lines import (
+    check_lines,
+    detect_lines,
+    line_bending,
+    line_energy_matrix,
+    line_operator,
+    merge_collinear,
+)
+from retarget.mesh import regular_mesh
+from retarget.solve import ConformalSolver, _real_form
+
+KINDS = ("triangle", "square", "hexagon")
+FAMILIES = ("mean_value", "wachspress")
+SEGMENTS = np.array([[5 + 20j, 110 + 32j], [60 + 4j, 63 + 86j], [10 + 80j, 100 + 10j]])
+
+
+def small_mesh(kind: str):
+    return regular_mesh(kind, 120.0, 90.0, 12.0)
+
+
+def real_vector(w: np.ndarray) -> np.ndarray:
+    return np.concatenate([w.real, w.imag])
+
+
+def affine(z: np.ndarray, seed: int) -> np.ndarray:
+    """A random real affine map of the points z (not a similarity)."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(2, 2))
+    b = rng.normal(size=2) * 10
+    return (a[0, 0] * z.real + a[0, 1] * z.imag + b[0]) + 1j * (
+        a[1, 0] * z.real + a[1, 1] * z.imag + b[1])
+
+
+# ----------------------------------------------------------------------- the energy term
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("family", FAMILIES)
+def test_matrix_is_symmetric_positive_semidefinite(kind, family):
+    mesh = small_mesh(kind)
+    matrix = line_energy_matrix(mesh, SEGMENTS, family, weight=3.0).toarray()
+    assert matrix.shape == (2 * mesh.vertices.size,) * 2
+    assert np.array_equal(matrix, matrix.T)
+    eigenvalues = np.linalg.eigvalsh(matrix)
+    assert eigenvalues.max() > 0
+    assert eigenvalues.min() >= -1e-10 * eigenvalues.max()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_zero_on_every_affine_map(kind, seed):
+    mesh = small_mesh(kind)
+    matrix = line_energy_matrix(mesh, SEGMENTS, weight=5.0)
+    x = real_vector(affine(mesh.vertices, seed))
+    scale = abs(matrix).sum(axis=1).max() * float(x @ x)
+    assert abs(float(x @ (matrix @ x))) <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_bent_line_energy_is_positive_and_is_the_sum_of_its_terms(kind):
+    """A quadratic bend gives the documented sum, computed here from the sample images."""
+    mesh = small_mesh(kind)
+    weight = 2.0
+    segment = np.array([[10 + 40j, 110 + 40j]])
+    bent = mesh.vertices + 1j * 0.003 * (mesh.vertices.real - 60.0) ** 2
+    matrix = line_energy_matrix(mesh, segment, weight=weight)
+    x = real_vector(bent)
+    value = float(x @ (matrix @ x))
+    # Independently: sample images through point constraint rows, second differences.
+    _, _, points = line_operator(mesh, segment)
+    spacing = abs(points[1] - points[0])
+    images = point_constraints(mesh, points, points).operator @ bent
+    second = images[:-2] - 2 * images[1:-1] + images[2:]
+    normal = 1j  # the segment runs along x
+    expected = weight * mesh.face_area * np.sum(
+        ((second * np.conj(normal)).real / spacing) ** 2)
+    assert value > 0
+    assert value == pytest.approx(expected, rel=1e-9)
+
+
+def test_the_term_scales_with_its_weight_and_vanishes_at_zero():
+    mesh = small_mesh("hexagon")
+    one = line_energy_matrix(mesh, SEGMENTS, weight=1.0)
+    assert abs(line_energy_matrix(mesh, SEGMENTS, weight=4.0) - 4.0 * one).max() <= (
+        1e-12 * abs(one).max())
+    assert line_energy_matrix(mesh, SEGMENTS, weight=0.0).nnz == 0
+    assert line_energy_matrix(mesh, np.zeros((0, 2)), weight=1.0).nnz == 0
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_null_space_is_unchanged_and_the_bordered_system_stays_definite(kind):
+    """null(Q + M) = null(Q) (the similarities); on the null space of the border rows
+    both are positive definite."""
+    mesh = small_mesh(kind)
+    q = _real_form(conformal_energy_matrix(mesh, "mean_value")).toarray()
+    m = line_energy_matrix(mesh, SEGMENTS, weight=10.0).toarray()
+    scale = np.linalg.eigvalsh(q).max()
+
+    def nullity(matrix):
+        return int(np.sum(np.abs(np.linalg.eigvalsh(matrix)) <= 1e-9 * scale))
+
+    assert nullity(q) == 4  # w -> a w + b, a and b complex
+    assert nullity(q + m) == nullity(q)
+    border = sliding_border(mesh, 80.0, 90.0)
+    count = mesh.vertices.size
+    rows = np.zeros((border.row_axes.size, 2 * count))
+    dense = border.row_operator.toarray()
+    for axis in (0, 1):
+        rows[border.row_axes == axis, axis * count:(axis + 1) * count] = dense[
+            border.row_axes == axis]
+    coordinate = np.zeros((border.coordinate_vertices.size, 2 * count))
+    coordinate[np.arange(coordinate.shape[0]),
+               border.coordinate_vertices + count * border.coordinate_axes] = 1.0
+    g = np.vstack([rows, coordinate])
+    _, singular, vt = np.linalg.svd(g)
+    basis = vt[int(np.sum(singular > 1e-10 * singular.max())):].T
+    plain = np.linalg.eigvalsh(basis.T @ q @ basis).min()
+    with_lines = np.linalg.eigvalsh(basis.T @ (q + m) @ basis).min()
+    assert plain > 1e-9 * scale
+    assert with_lines >= plain * (1 - 1e-9)
+
+
+def test_solve_with_the_term_meets_the_border_and_minimises_the_sum():
+    mesh = regular_mesh("hexagon", 120.0, 90.0, 10.0)
+    weights = np.full(mesh.faces.shape[0], 0.02)
+    centres = mesh.vertices[mesh.faces].mean(axis=1)
+    weights[np.abs(centres - (60 + 50j)) < 22] = 1.0  # a stiff disk under the line
+    matrix = conformal_energy_matrix(mesh, "mean_value", weights)
+    border = sliding_border(mesh, 80.0, 90.0)
+    segment = np.array([[4 + 24j, 116 + 24j]])
+    extra = line_energy_matrix(mesh, segment, weight=50.0)
+    plain = ConformalSolver(matrix, border).solve()
+    straight = ConformalSolver(matrix, border, extra=extra).solve()
+    x_plain, x_straight = real_vector(plain), real_vector(straight)
+    q = _real_form(matrix) + extra
+    assert x_straight @ (q @ x_straight) <= x_plain @ (q @ x_plain) * (1 + 1e-12)
+    assert line_bending(mesh, straight, segment)[0] < 0.5 * line_bending(mesh, plain,
+                                                                        segment)[0]
+    images = border.row_operator @ straight
+    coordinate = np.where(border.row_axes == 0, images.real, images.imag)
+    assert np.abs(coordinate - border.row_values).max() <= 1e-9 * 120
+
+
+def test_refactor_keeps_the_term():
+    mesh = regular_mesh("hexagon", 120.0, 90.0, 10.0)
+    border = sliding_border(mesh, 80.0, 90.0)
+    extra = line_energy_matrix(mesh, np.array([[4 + 24j, 116 + 24j]]), weight=50.0)
+    weights = np.linspace(0.05, 1.0, mesh.faces.shape[0])
+    matrix = conformal_energy_matrix(mesh, "mean_value", weights)
+    solver = ConformalSolver(conformal_energy_matrix(mesh, "mean_value"), border,
+                             extra=extra)
+    solver.refactor(matrix)
+    fresh = ConformalSolver(matrix, border, extra=extra).solve()
+    assert np.abs(solver.solve() - fresh).max() <= 1e-8 * 120
+
+
+def test_extra_needs_a_real_problem_and_a_symmetric_matrix():
+    mesh = small_mesh("square")
+    matrix = conformal_energy_matrix(mesh, "mean_value")
+    extra = line_energy_matrix(mesh, SEGMENTS)
+    pins = point_constraints(mesh, [20 + 20j, 90 + 60j], [20 + 20j, 80 + 60j])
+    with pytest.raises(ValueError, match="extra"):
+        ConformalSolver(matrix, pins, extra=extra)
+    border = sliding_border(mesh, 80.0, 90.0)
+    with pytest.raises(ValueError, match="extra"):
+        ConformalSolver(matrix, border, extra=extra[:-1, :-1])
+    skew = extra.tolil()
+    skew[0, 1] = skew[0, 1] + 1.0
+    with pytest.raises(ValueError, match="extra must be symmetric"):
+        ConformalSolver(matrix, border, extra=skew.tocsr())
+
+
+# ---------------------------------------------------------------------- the measure
+
+
+def test_bending_is_zero_for_affine_maps_and_the_bow_of_a_bend():
+    mesh = regular_mesh("square", 120.0, 90.0, 10.0)
+    segment = np.array([[10 + 40j, 110 + 40j]])
+    assert line_bending(mesh, affine(mesh.vertices, 3), segment)[0] <= 1e-9
+    c = 0.002
+    bent = mesh.vertices + 1j * c * (mesh.vertices.real - 60.0) ** 2
+    # The bow of y = c (x - 60)^2 over x in [10, 110] is c 50^2; the interpolant of the
+    # quadratic on cells of edge e is off by at most c e^2.
+    assert line_bending(mesh, bent, segment)[0] == pytest.approx(c * 50**2, abs=c * 100)
+
+
+# -------------------------------------------------------------------- detection
+
+
+def textured(shape=(192, 256), seed=0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(128, 18, shape).astype(np.float32)
+    return np.clip(cv2.GaussianBlur(noise, (0, 0), 1.5), 0, 255).astype(np.uint8)
+
+
+def covered(found: np.ndarray, a: complex, b: complex, tolerance: float = 2.0) -> float:
+    """Fraction of the segment a -> b covered by found segments along it."""
+    unit = (b - a) / abs(b - a)
+    t = np.linspace(0, abs(b - a), 200)
+    hit = np.zeros(t.size, bool)
+    for p, q in found:
+        rp, rq = (p - a) * np.conj(unit), (q - a) * np.conj(unit)
+        if max(abs(rp.imag), abs(rq.imag)) <= tolerance:
+            low, high = sorted([rp.real, rq.real])
+            hit |= (t >= low) & (t <= high)
+    return float(hit.mean())
+
+
+def test_detects_long_lines_over_texture_and_merges_a_dashed_one():
+    image = textured()
+    cv2.line(image, (10, 40), (245, 52), 20, 2, cv2.LINE_AA)
+    cv2.line(image, (200, 15), (190, 180), 235, 2, cv2.LINE_AA)
+    for x in range(20, 230, 30):  # a dashed line: pieces of 22 px, gaps of 8 px
+        cv2.line(image, (x, 150), (x + 22, 150), 235, 2, cv2.LINE_AA)
+    found = detect_lines(image, min_length=0.3)
+    assert covered(found, 10 + 40j, 245 + 52j) >= 0.9
+    assert covered(found, 200 + 15j, 190 + 180j) >= 0.9
+    assert covered(found, 20 + 150j, 232 + 150j) >= 0.8
+    lengths = np.abs(found[:, 1] - found[:, 0])
+    assert np.all(lengths >= 0.3 * 256 - 1e-9)
+    assert np.all(np.diff(lengths) <= 0)  # longest first
+
+
+def test_short_lines_are_dropped_and_texture_alone_gives_none():
+    image = textured(seed=1)
+    assert detect_lines(image, min_length=0.15).shape == (0, 2)
+    cv2.line(image, (30, 60), (70, 60), 20, 2, cv2.LINE_AA)  # 40 px < 0.2 * 256
+    assert detect_lines(image, min_length=0.2).shape == (0, 2)
+    assert detect_lines(image, min_length=0.1).shape[0] >= 1
+
+
+def test_lines_inside_important_objects_are_dropped_but_not_lines_beside_them():
+    image = textured(seed=2)
+    cv2.line(image, (30, 60), (220, 60), 20, 2, cv2.LINE_AA)
+    cv2.line(image, (30, 140), (220, 140), 20, 2, cv2.LINE_AA)
+    importance = np.zeros(image.shape, np.float32)
+    importance[100:180, :] = 1.0  # an object around the second line
+    importance[58:63, :] = 1.0  # the first line is salient itself: still a line
+    found = detect_lines(image, min_length=0.3, importance=importance)
+    assert covered(found, 30 + 60j, 220 + 60j) >= 0.9
+    assert covered(found, 30 + 140j, 220 + 140j) == 0.0
+    assert covered(detect_lines(image, min_length=0.3), 30 + 140j, 220 + 140j) >= 0.9
+
+
+def test_merge_joins_collinear_pieces_only():
+    pieces = np.array([[0 + 0j, 40 + 0.3j], [45 + 0.4j, 90 + 0.5j],  # collinear, gap 5
+                       [0 + 6j, 90 + 6j],  # parallel, 6 px away
+                       [50 + 10j, 50 + 60j]])  # across
+    merged = merge_collinear(pieces, max_gap=10.0)
+    assert merged.shape == (3, 2)
+    joined = merged[np.argmax(np.abs(merged[:, 1] - merged[:, 0]) * (
+        np.abs(merged.mean(axis=1).imag) < 3))]
+    assert sorted([joined[0].real, joined[1].real]) == pytest.approx([0, 90], abs=0.1)
+    assert merge_collinear(pieces[:2], max_gap=2.0).shape == (2, 2)  # gap too wide
+
+
+@pytest.mark.parametrize(("call", "name"), [
+    (lambda: check_lines("yes", 0.1, 1.0), "lines"),
+    (lambda: check_lines(None, 0.1, 1.0), "lines"),
+    (lambda: check_lines("auto", 0.0, 1.0), "line_min_length"),
+    (lambda: check_lines("auto", 1.5, 1.0), "line_min_length"),
+    (lambda: check_lines("auto", float("nan"), 1.0), "line_min_length"),
+    (lambda: check_lines("auto", 0.1, -1.0), "line_weight"),
+    (lambda: check_lines("auto", 0.1, float("inf")), "line_weight"),
+    (lambda: check_lines("auto", 0.1, True), "line_weight"),
+    (lambda: detect_lines(np.zeros((1, 5)), min_length=0.1), "image"),
+    (lambda: detect_lines(textured(), min_length=2.0), "min_length"),
+    (lambda: detect_lines(textured(), importance=np.zeros((3, 3))), "importance"),
+    (lambda: line_energy_matrix(small_mesh("square"), [[1, 2, 3]]), "segments"),
+    (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, weight=-1.0), "weight"),
+])
+def test_bad_values_name_the_parameter(call, name):
+    with pytest.raises(ValueError, match=rf"^{name} "):
+        call()
