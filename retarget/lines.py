@@ -75,7 +75,7 @@ LINE_MODES = ("auto", "none")
 #: Default shortest segment kept, as a fraction of the image's longer side.
 DEFAULT_MIN_LENGTH = 0.15
 #: Default weight of the bending term (on the scale of the face weights, see the module).
-DEFAULT_WEIGHT = 4.0
+DEFAULT_WEIGHT = 32.0
 #: Shortest piece the fast line detector reports, working pixels.
 PIECE_LENGTH = 6
 #: Largest distance of an edge point from its fitted piece, working pixels.

@@ -59,6 +59,9 @@ from retarget.importance import (
     working_image,
     working_shape,
 )
+from retarget.lines import DEFAULT_MIN_LENGTH as DEFAULT_LINE_MIN_LENGTH
+from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
+from retarget.lines import check_lines, detect_lines, line_bending, line_energy_matrix
 from retarget.mesh import MESH_KINDS, Mesh, regular_mesh
 from retarget.render import render
 from retarget.solve import ConformalSolver
@@ -120,13 +123,21 @@ class RetargetResult:
         Fraction of the importance (importance x area) cut away, in [0, 1].
     timings : dict
         Seconds per stage: ``importance``, ``mesh`` (the mesh, its boundary constraints
-        and the face weights), ``solve``, ``render``, ``total``. Unless ``threads=1`` the
+        and the face weights), ``solve`` (with ``lines="auto"``, including ``lines``: the
+        segments' detection and bending term), ``render``, ``total``. Unless ``threads=1`` the
         mesh is built while the importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
         ``not_converged``, ``mean_iterations``, ``max_iterations``, ``stiffening_rounds``,
         ``floor`` (the weight floor used), ``crop`` (the fraction of the squeezed axis
         cut), ``cell``, ``faces``, ``vertices``.
+    lines : (N, 2) complex array
+        The straight segments kept straight (``lines="auto"``): endpoints ``x + iy`` in
+        area coordinates of the input, longest first; empty for ``lines="none"``.
+    line_bending : (N,) float array
+        Each segment's bending in the output: the largest distance, in output pixels, of
+        its image from the chord between its end images
+        (:func:`retarget.lines.line_bending`).
     """
 
     image: NDArray
@@ -139,6 +150,8 @@ class RetargetResult:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     crop_window: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     importance_lost: float = 0.0
+    lines: NDArray[np.complex128] = field(default_factory=lambda: np.zeros((0, 2), complex))
+    line_bending: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def retarget(
@@ -160,6 +173,9 @@ def retarget(
     accuracy: str = "fast",
     threads: int | None = None,
     crop: str | float = "auto",
+    lines: Literal["auto", "none"] = "none",
+    line_min_length: float = DEFAULT_LINE_MIN_LENGTH,
+    line_weight: float = DEFAULT_LINE_WEIGHT,
 ) -> RetargetResult:
     """Change an image's aspect ratio, keeping its important regions undistorted.
 
@@ -212,6 +228,19 @@ def retarget(
         cutting through an object or a protected face are warped too, and the best
         scoring result is kept). ``crop_window`` and ``importance_lost`` of the result
         and ``diagnostics["crop"]`` say what was cut.
+    lines : {"auto", "none"}
+        Keep long straight lines straight? ``"auto"``: segments of the working image at
+        least ``line_min_length`` long, outside important objects, get a bending penalty
+        of weight ``line_weight`` in the energy (:mod:`retarget.lines`); the result's
+        ``lines`` and ``line_bending`` report them. The term is real linear, so it needs
+        the real solve of ``boundary="sliding"``: with ``"fixed"`` no lines are used.
+        ``"none"`` by default: on ``bench/lines.py`` the term straightens the lines of
+        photos to within a pixel, but a line passing close to an object costs that
+        object up to 0.02 in proportion, and the call about a fifth more time.
+    line_min_length : float
+        Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
+    line_weight : float
+        Weight of the bending term, >= 0, on the scale of the face weights.
     threads : int, optional
         Threads of the call: OpenCV and the compiled renderer use this many, and with more
         than one the mesh is built in a second thread while the importance is computed.
@@ -242,6 +271,7 @@ def retarget(
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
     crop_mode = check_crop(crop)
+    check_lines(lines, line_min_length, line_weight)
     floor_option = floor
     if isinstance(floor, str):
         if floor != "auto":
@@ -302,10 +332,17 @@ def retarget(
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
 
     tic = time.perf_counter()
+    segments, line_matrix = _line_term(lines == "auto" and boundary == "sliding", small,
+                                       importance_small, grid, coordinates,
+                                       line_min_length, line_weight)
+    if lines == "auto":
+        timings["lines"] = time.perf_counter() - tic
     deformed, weights, matrix, rounds = _solve_without_foldovers(
-        grid, coordinates, weights, constraints, float(out_width), float(out_height)
+        grid, coordinates, weights, constraints, float(out_width), float(out_height),
+        line_matrix,
     )
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
+    bending = line_bending(grid, deformed, segments, coordinates)
     timings["solve"] = time.perf_counter() - tic
 
     if crop_mode != "none":
@@ -313,7 +350,8 @@ def retarget(
         options = dict(mesh=mesh, coordinates=coordinates, cell=cell, boundary=boundary,
                        importance=importance, importance_mode=importance_mode,
                        floor=floor_option, gamma=gamma, interpolation=interpolation,
-                       accuracy=accuracy, threads=threads)
+                       accuracy=accuracy, threads=threads, lines=lines,
+                       line_min_length=line_min_length, line_weight=line_weight)
         cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
                            (out_width, out_height), importance_map, protect_mask, options)
         if cropped is not None:
@@ -349,6 +387,7 @@ def retarget(
         image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
         crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
+        lines=segments, line_bending=bending,
     )
 
 
@@ -377,6 +416,7 @@ def _solve_without_foldovers(
     constraints: Constraints,
     target_width: float,
     target_height: float,
+    line_matrix: sp.csr_matrix | None = None,
 ) -> tuple[NDArray[np.complex128], NDArray[np.float64], sp.csr_matrix, int]:
     """Solve; while deformed faces over the target fold over, stiffen them and retry.
 
@@ -438,7 +478,7 @@ def _solve_without_foldovers(
         nonlocal solver
         matrix = conformal_energy_matrix(grid, coordinates, trial)
         if solver is None:
-            solver = ConformalSolver(matrix, constraints)
+            solver = ConformalSolver(matrix, constraints, extra=line_matrix)
         else:
             solver.refactor(matrix)
         deformed = solver.solve()
@@ -539,7 +579,7 @@ def _cropped(
         result, importance=importance,
         mesh=dataclasses.replace(result.mesh, vertices=result.mesh.vertices + offset),
         crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
-        timings=dict(result.timings),
+        timings=dict(result.timings), lines=result.lines + offset,
     )
 
 
@@ -679,3 +719,27 @@ def _check_image(image: ArrayLike) -> NDArray:
     if not 1 / MAX_ASPECT <= array.shape[1] / array.shape[0] <= MAX_ASPECT:
         raise ValueError(f"image has an aspect ratio beyond {MAX_ASPECT:g}:1: {array.shape[:2]}")
     return array
+
+
+def _line_term(
+    use: bool,
+    small: NDArray,
+    importance: NDArray[np.float32],
+    grid: Mesh,
+    coordinates: str,
+    min_length: float,
+    weight: float,
+) -> tuple[NDArray[np.complex128], sp.csr_matrix | None]:
+    """The straight segments of the working image ``small``, in area coordinates of the
+    mesh, and their bending term (:mod:`retarget.lines`); none when ``use`` is false."""
+    if not use:
+        return np.zeros((0, 2), np.complex128), None
+    found = detect_lines(small, min_length=min_length, importance=importance,
+                         object_level=OBJECT_LEVEL)
+    # Working-image pixel centres -> area coordinates of the input.
+    scale_x, scale_y = grid.width / small.shape[1], grid.height / small.shape[0]
+    area = found + (0.5 + 0.5j)
+    segments = area.real * scale_x + 1j * area.imag * scale_y
+    if segments.shape[0] == 0 or weight == 0:
+        return segments, None
+    return segments, line_energy_matrix(grid, segments, coordinates, weight)

@@ -1,0 +1,112 @@
+"""retarget(..., lines="auto"): long straight lines stay straight (issue 17)."""
+
+from __future__ import annotations
+
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+from retarget import retarget
+from retarget.lines import line_bending
+
+#: The drawn lines of :func:`lines_scene` at 320 x 240, pixel centres.
+DRAWN = np.array([[10 + 52j, 310 + 52j],  # passes just above the disk
+                  [40 + 15j, 40 + 225j],  # a pole beside it
+                  [255 + 12j, 300 + 228j]])  # a slanted one
+
+
+def lines_scene(seed: int = 0) -> np.ndarray:
+    """The issue's scene: three long straight lines and a salient disk, over texture."""
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.normal(0, 14, (240, 320)).astype(np.float32), (0, 0), 1.2)
+    image = np.clip(np.stack([120 + noise, 140 + noise, 110 + noise], axis=2), 0, 255)
+    image = image.astype(np.uint8)
+    cv2.circle(image, (160, 125), 62, (230, 60, 40), -1, cv2.LINE_AA)
+    for p, q in DRAWN:
+        cv2.line(image, (round(p.real * 16), round(p.imag * 16)),
+                 (round(q.real * 16), round(q.imag * 16)), (20, 20, 20), 3, cv2.LINE_AA, 4)
+    return image
+
+
+def run(image, **options):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return retarget(image, **options)
+
+
+@pytest.fixture(scope="module")
+def both():
+    image = lines_scene()
+    return (run(image, aspect="1:1", crop="none", lines="none"),
+            run(image, aspect="1:1", crop="none", lines="auto"))
+
+
+def test_lines_none_reports_nothing(both):
+    plain, _ = both
+    assert plain.lines.shape == (0, 2) and plain.line_bending.shape == (0,)
+
+
+def test_auto_finds_the_drawn_lines_and_reports_their_bending(both):
+    _, straight = both
+    area = DRAWN + (0.5 + 0.5j)
+    for p, q in area:
+        unit = (q - p) / abs(q - p)
+        offsets = [max(abs(((a - p) * np.conj(unit)).imag), abs(((b - p) * np.conj(unit)).imag))
+                   for a, b in straight.lines]
+        # Some segment lies along the drawn line: along one of its edges, 1.5 px off its
+        # centre, within a pixel of the working image (1.25 input px).
+        assert min(offsets) <= 4.0
+    assert straight.line_bending.shape == (straight.lines.shape[0],)
+    assert np.allclose(straight.line_bending, line_bending(
+        straight.mesh, straight.deformed, straight.lines))
+
+
+def test_auto_keeps_the_drawn_lines_straighter(both):
+    plain, straight = both
+    area = DRAWN + (0.5 + 0.5j)
+    before = line_bending(plain.mesh, plain.deformed, area)
+    after = line_bending(straight.mesh, straight.deformed, area)
+    assert before[0] > 3.0  # the line passing the disk bows without the term
+    assert after[0] < 0.5 * before[0]
+    assert after.max() < before.max()
+
+
+def test_a_similar_target_is_still_the_plain_resize():
+    """Halving both sides: the scaling has zero conformal energy and zero bending (the
+    term vanishes on affine maps), so it stays the minimiser with the term."""
+    image = lines_scene(1)
+    plain = run(image, size=(160, 120), crop="none", lines="none")
+    straight = run(image, size=(160, 120), crop="none", lines="auto")
+    assert straight.lines.shape[0] >= 3
+    assert np.abs(straight.deformed - plain.deformed).max() <= 1e-6 * 320
+    assert np.abs(straight.deformed - 0.5 * straight.mesh.vertices).max() <= 1e-6 * 320
+    assert straight.line_bending.max() <= 1e-6 * 320
+
+
+def test_fixed_boundary_uses_no_lines():
+    result = run(lines_scene(), aspect="1:1", crop="none", boundary="fixed", lines="auto")
+    assert result.lines.shape == (0, 2)
+
+
+def test_a_crop_reports_lines_in_source_coordinates():
+    image = lines_scene(2)
+    result = run(image, aspect="9:16", crop=0.4, lines="auto")
+    assert result.lines.shape[0] >= 1
+    assert np.all((result.lines.real >= 0) & (result.lines.real <= 320))
+    assert np.allclose(result.line_bending,
+                       line_bending(result.mesh, result.deformed, result.lines))
+
+
+@pytest.mark.parametrize(("options", "name"), [
+    ({"lines": "yes"}, "lines"),
+    ({"lines": True}, "lines"),
+    ({"line_min_length": 0.0}, "line_min_length"),
+    ({"line_min_length": "0.2"}, "line_min_length"),
+    ({"line_weight": -2.0}, "line_weight"),
+    ({"line_weight": float("nan")}, "line_weight"),
+])
+def test_bad_line_options_name_the_parameter(options, name):
+    with pytest.raises(ValueError, match=rf"^{name} "):
+        retarget(np.zeros((40, 60), np.uint8), aspect="1:1", **options)
