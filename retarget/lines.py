@@ -63,6 +63,7 @@ from retarget.mesh import Mesh
 __all__ = [
     "LINE_MODES",
     "check_lines",
+    "check_lines_mode",
     "detect_lines",
     "line_bending",
     "line_energy_matrix",
@@ -107,6 +108,19 @@ SAMPLES_PER_EDGE = 2.0
 MEASURE_SAMPLES_PER_EDGE = 3.0
 
 
+def check_lines_mode(lines: str) -> str:
+    """Validate the ``lines`` switch; returns it.
+
+    Raises
+    ------
+    ValueError
+        Naming ``lines``, for anything but :data:`LINE_MODES`.
+    """
+    if not isinstance(lines, str) or lines not in LINE_MODES:
+        raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
+    return lines
+
+
 def check_lines(lines: str, min_length: float, weight: float) -> str:
     """Validate the line options of :func:`retarget.retarget`; returns ``lines``.
 
@@ -115,8 +129,7 @@ def check_lines(lines: str, min_length: float, weight: float) -> str:
     ValueError
         Naming ``lines``, ``line_min_length`` or ``line_weight``.
     """
-    if not isinstance(lines, str) or lines not in LINE_MODES:
-        raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
+    check_lines_mode(lines)
     if isinstance(min_length, bool) or not isinstance(
             min_length, int | float | np.integer | np.floating) or not (
             math.isfinite(min_length) and 0 < min_length <= 1):

@@ -217,6 +217,8 @@ def run_retarget(job: RetargetJob) -> JobResult:
                         if isinstance(value, int | float)},
         "crop_window": [float(v) for v in result.crop_window],
         "importance_lost": float(result.importance_lost),
+        "lines": [[float(p.real), float(p.imag), float(q.real), float(q.imag), float(bend)]
+                  for (p, q), bend in zip(result.lines, result.line_bending, strict=True)],
         "mesh": {
             "kind": result.mesh.kind,
             "edge": float(result.mesh.edge),

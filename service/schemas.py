@@ -54,6 +54,12 @@ CROP_DESCRIPTION = (
 )
 
 
+LINES_DESCRIPTION = (
+    "Keep long straight lines straight: auto (detected lines get a bending penalty in the "
+    "energy) or none."
+)
+
+
 class Boundary(StrEnum):
     """Boundary constraint: vertices slide along the target's sides, or are stretched."""
 
@@ -136,6 +142,11 @@ class RetargetJSON(BaseModel):
         "cutting; (0, 0, width, height) when nothing was cut.")
     importance_lost: float = Field(
         ..., description="Fraction of the importance cut away with the margins, in [0, 1].")
+    lines: list[list[float]] = Field(
+        default_factory=list,
+        description="The straight segments kept straight (lines=auto), each [x0, y0, x1, y1, "
+        "bending]: endpoints in input area coordinates, and the largest deviation of its "
+        "image from a straight line, in output pixels.")
     mesh: MeshJSON
 
 

@@ -167,3 +167,35 @@ def test_page_sends_the_crop_choice(browser: Any, live_server: LiveServer,
         assert sent["/retarget"]["aspect"] == "9:16"
     finally:
         page.close()
+
+
+def test_page_sends_the_lines_choice(browser: Any, live_server: LiveServer,
+                                     astronaut: np.ndarray, tmp_path: Path) -> None:
+    """The lines select reaches the service (read back from the request the page sent)."""
+    upload = tmp_path / "astronaut.png"
+    upload.write_bytes(encode_image(astronaut, "png"))
+    page = browser.new_page()
+    page.add_init_script(
+        "window.__sent = []; const original = window.fetch;"
+        " window.fetch = (url, options) => {"
+        "   if (options && options.body instanceof FormData) window.__sent.push([url,"
+        "     Object.fromEntries([...options.body.entries()].filter("
+        "       ([, value]) => typeof value === 'string'))]);"
+        "   return original(url, options); };")
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        assert page.eval_on_selector("#lines", "select => select.value") == "none"
+        page.set_input_files("#file", str(upload))
+        page.wait_for_function("document.getElementById('input').naturalWidth === 512")
+        page.select_option("#aspect", "9:16")
+        page.select_option("#lines", "auto")
+        page.click("#go")
+        page.wait_for_function(
+            "() => { const img = document.getElementById('output');"
+            " return img.src.startsWith('blob:') && img.complete && img.naturalWidth > 0; }",
+            timeout=60_000)
+        assert page.text_content("#output-size") == "288 \u00d7 512"
+        sent = dict(page.evaluate("window.__sent"))
+        assert sent["/retarget"]["lines"] == "auto"
+    finally:
+        page.close()

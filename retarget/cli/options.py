@@ -16,6 +16,7 @@ from retarget.coordinates import FAMILIES
 from retarget.crop import check_crop
 from retarget.imageio import FORMATS
 from retarget.importance import IMPORTANCE_METHODS, parse_importance_method
+from retarget.lines import check_lines_mode
 from retarget.mesh import MESH_KINDS
 
 __all__ = [
@@ -78,6 +79,7 @@ class RetargetOptions:
     boundary: str = "sliding"
     importance: str = "auto"
     crop: str = "auto"
+    lines: str = "none"
     protect: str | None = None
     format: str | None = None
     quality: int | None = None
@@ -88,7 +90,8 @@ class RetargetOptions:
         return cls(
             aspect=args.aspect, size=args.size, mesh=args.mesh, coordinates=args.coordinates,
             cell=args.cell, boundary=args.boundary, importance=args.importance,
-            crop=args.crop, protect=args.protect, format=args.format, quality=args.quality,
+            crop=args.crop, lines=args.lines, protect=args.protect, format=args.format,
+            quality=args.quality,
         )
 
     @property
@@ -104,7 +107,7 @@ class RetargetOptions:
             "aspect": self.aspect, "size": self.size, "mesh": self.mesh,
             "coordinates": self.coordinates, "cell": self.cell, "boundary": self.boundary,
             "importance": parse_importance_method(self.importance),
-            "crop": check_crop(self.crop),
+            "crop": check_crop(self.crop), "lines": check_lines_mode(self.lines),
         }
 
     def quality_for(self, fmt: str) -> int | None:
@@ -119,7 +122,8 @@ class RetargetOptions:
         else:
             fields["aspect"] = str(self.aspect)
         fields.update(mesh=self.mesh, coordinates=self.coordinates, boundary=self.boundary,
-                      importance=self.importance, crop=self.crop, format=fmt)
+                      importance=self.importance, crop=self.crop, lines=self.lines,
+                      format=fmt)
         if self.cell is not None:
             fields["cell"] = repr(float(self.cell))
         quality = self.quality_for(fmt)
@@ -188,6 +192,13 @@ def _crop(text: str) -> str:
     return text.strip().lower()
 
 
+def _lines(text: str) -> str:
+    try:
+        return check_lines_mode(text.strip().lower())
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _importance(text: str) -> str:
     try:
         parse_importance_method(text)
@@ -236,6 +247,11 @@ def add_retarget_arguments(parser: argparse.ArgumentParser) -> None:
         help="cut unimportant margins where the content cannot fit: auto (only where it "
         "measures better), none (the warp alone) or the most of the squeezed side that may "
         "be cut, 0 to 0.5 (default: %(default)s)",
+    )
+    method.add_argument(
+        "--lines", type=_lines, default="none", metavar="LINES",
+        help="keep long straight lines straight: auto (detected lines get a bending "
+        "penalty) or none (default: %(default)s)",
     )
     method.add_argument("--protect", metavar="MASK",
                         help="image whose non-zero pixels mark regions to keep undistorted "

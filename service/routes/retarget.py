@@ -8,6 +8,7 @@ from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.responses import Response
 
 from retarget.crop import check_crop
+from retarget.lines import check_lines_mode
 from retarget.pipeline import MAX_SIDE, parse_aspect
 
 from ..jobs import RetargetJob, run_retarget
@@ -17,6 +18,7 @@ from ..schemas import (
     DEFAULT_MESH,
     IMAGE_MEDIA_TYPES,
     IMPORTANCE_DESCRIPTION,
+    LINES_DESCRIPTION,
     Boundary,
     Coordinates,
     ImportanceMode,
@@ -95,6 +97,7 @@ async def retarget_image(
     importance: Annotated[str, Form(max_length=200,
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
     crop: Annotated[str, Form(max_length=16, description=CROP_DESCRIPTION)] = "auto",
+    lines: Annotated[str, Form(max_length=16, description=LINES_DESCRIPTION)] = "none",
     importance_mode: Annotated[ImportanceMode, Form(
         description="Combine a user map / mask with the automatic map, or use it alone.")] = (
         ImportanceMode.add),
@@ -113,6 +116,7 @@ async def retarget_image(
         "mesh": mesh.value, "coordinates": coordinates.value, "boundary": boundary.value,
         "importance": importance_option(importance), "importance_mode": importance_mode.value,
         "crop": check_crop(crop),  # the library's message (422), before a worker is taken
+        "lines": check_lines_mode(lines),
     }
     if cell is not None:
         options["cell"] = cell
