@@ -65,10 +65,12 @@ __all__ = [
     "check_lines",
     "check_lines_mode",
     "detect_lines",
+    "find_segments",
     "line_bending",
     "line_energy_matrix",
     "line_operator",
     "merge_collinear",
+    "outside_objects",
 ]
 
 #: Values of the ``lines`` switch.
@@ -76,7 +78,7 @@ LINE_MODES = ("auto", "none")
 #: Default shortest segment kept, as a fraction of the image's longer side.
 DEFAULT_MIN_LENGTH = 0.15
 #: Default weight of the bending term (on the scale of the face weights, see the module).
-DEFAULT_WEIGHT = 32.0
+DEFAULT_WEIGHT = 64.0
 #: Shortest piece the fast line detector reports, working pixels.
 PIECE_LENGTH = 6
 #: Largest distance of an edge point from its fitted piece, working pixels.
@@ -184,15 +186,27 @@ def detect_lines(
         Naming ``image``, ``min_length`` or ``importance``.
     """
     gray = _gray_uint8(image)
-    if isinstance(min_length, bool) or not isinstance(
-            min_length, int | float | np.integer | np.floating) or not (
-            math.isfinite(min_length) and 0 < min_length <= 1):
-        raise ValueError(f"min_length must be in (0, 1], got {min_length!r}")
     if importance is not None:
         level = np.asarray(importance, dtype=np.float32)
         if level.shape != gray.shape:
             raise ValueError(
                 f"importance must have the image's shape {gray.shape}, got {level.shape}")
+    segments = find_segments(gray, min_length)
+    if importance is not None:
+        segments = outside_objects(segments, level, object_level)
+    return segments[:max_lines]
+
+
+def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
+                  ) -> NDArray[np.complex128]:
+    """The first half of :func:`detect_lines`: pieces detected and merged, at least
+    ``min_length`` (of the longer side) long, longest first; no importance needed, so
+    the pipeline runs it while the importance is computed."""
+    gray = _gray_uint8(image)
+    if isinstance(min_length, bool) or not isinstance(
+            min_length, int | float | np.integer | np.floating) or not (
+            math.isfinite(min_length) and 0 < min_length <= 1):
+        raise ValueError(f"min_length must be in (0, 1], got {min_length!r}")
     side = float(max(gray.shape))
     # The fast line detector (Canny edges fitted by lines; its Canny thresholds are the
     # confidence) finds thin lines over texture in pieces, 7-11 ms on a 256 x 192 working
@@ -206,12 +220,20 @@ def detect_lines(
     pieces = np.stack([ends[:, 0] + 1j * ends[:, 1], ends[:, 2] + 1j * ends[:, 3]], axis=1)
     segments = merge_collinear(pieces, MERGE_GAP * side)
     segments = segments[np.abs(segments[:, 1] - segments[:, 0]) >= min_length * side]
-    if importance is not None and segments.size:
-        offset = max(INSIDE_OFFSET, INSIDE_OFFSET_FRACTION * side)
-        segments = segments[_inside_fraction(segments, level >= object_level, offset)
-                            <= INSIDE_FRACTION]
     order = np.argsort(-np.abs(segments[:, 1] - segments[:, 0]), kind="stable")
-    return segments[order[:max_lines]]
+    return segments[order]
+
+
+def outside_objects(segments: NDArray[np.complex128], importance: NDArray[np.float32],
+                    object_level: float = 0.5) -> NDArray[np.complex128]:
+    """The second half of :func:`detect_lines`: the segments not inside objects, in
+    order. ``importance`` and the segments share the pixel grid."""
+    if segments.size == 0:
+        return segments
+    side = float(max(importance.shape))
+    offset = max(INSIDE_OFFSET, INSIDE_OFFSET_FRACTION * side)
+    inside = _inside_fraction(segments, importance >= object_level, offset)
+    return segments[inside <= INSIDE_FRACTION]
 
 
 def merge_collinear(

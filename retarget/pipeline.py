@@ -61,7 +61,14 @@ from retarget.importance import (
 )
 from retarget.lines import DEFAULT_MIN_LENGTH as DEFAULT_LINE_MIN_LENGTH
 from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
-from retarget.lines import check_lines, detect_lines, line_bending, line_energy_matrix
+from retarget.lines import (
+    MAX_LINES,
+    check_lines,
+    find_segments,
+    line_bending,
+    line_energy_matrix,
+    outside_objects,
+)
 from retarget.mesh import MESH_KINDS, Mesh, regular_mesh
 from retarget.render import render
 from retarget.solve import ConformalSolver
@@ -311,6 +318,10 @@ def retarget(
         pending = executor.submit(geometry) if executor is not None else None
         tic = time.perf_counter()
         small, _ = working_image(source, map_side)
+        use_lines = lines == "auto" and boundary == "sliding"
+        # The line detector (OpenCV, releasing the GIL) runs in the geometry's thread too.
+        found_lines = (executor.submit(find_segments, small, line_min_length)
+                       if use_lines and executor is not None else None)
         layers = importance_layers(
             small, importance, user_map=importance_map, protect_mask=protect_mask,
             mode=importance_mode,
@@ -332,9 +343,10 @@ def retarget(
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
 
     tic = time.perf_counter()
-    segments, line_matrix = _line_term(lines == "auto" and boundary == "sliding", small,
-                                       importance_small, grid, coordinates,
-                                       line_min_length, line_weight)
+    found = (found_lines.result() if found_lines is not None else
+             find_segments(small, line_min_length) if use_lines else None)
+    segments, line_matrix = _line_term(found, importance_small, grid, coordinates,
+                                       line_weight)
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     deformed, weights, matrix, rounds = _solve_without_foldovers(
@@ -722,22 +734,20 @@ def _check_image(image: ArrayLike) -> NDArray:
 
 
 def _line_term(
-    use: bool,
-    small: NDArray,
+    found: NDArray[np.complex128] | None,
     importance: NDArray[np.float32],
     grid: Mesh,
     coordinates: str,
-    min_length: float,
     weight: float,
 ) -> tuple[NDArray[np.complex128], sp.csr_matrix | None]:
-    """The straight segments of the working image ``small``, in area coordinates of the
-    mesh, and their bending term (:mod:`retarget.lines`); none when ``use`` is false."""
-    if not use:
+    """The segments found in the working image (:func:`retarget.lines.find_segments`)
+    outside objects, in area coordinates of the mesh, and their bending term
+    (:mod:`retarget.lines`); none when ``found`` is None (``lines="none"``)."""
+    if found is None:
         return np.zeros((0, 2), np.complex128), None
-    found = detect_lines(small, min_length=min_length, importance=importance,
-                         object_level=OBJECT_LEVEL)
+    found = outside_objects(found, importance, OBJECT_LEVEL)[:MAX_LINES]
     # Working-image pixel centres -> area coordinates of the input.
-    scale_x, scale_y = grid.width / small.shape[1], grid.height / small.shape[0]
+    scale_x, scale_y = grid.width / importance.shape[1], grid.height / importance.shape[0]
     area = found + (0.5 + 0.5j)
     segments = area.real * scale_x + 1j * area.imag * scale_y
     if segments.shape[0] == 0 or weight == 0:

@@ -110,3 +110,11 @@ def test_a_crop_reports_lines_in_source_coordinates():
 def test_bad_line_options_name_the_parameter(options, name):
     with pytest.raises(ValueError, match=rf"^{name} "):
         retarget(np.zeros((40, 60), np.uint8), aspect="1:1", **options)
+
+
+def test_threads_do_not_change_the_lines(both):
+    """The detector runs in the geometry's thread unless threads=1: same result."""
+    _, straight = both
+    alone = run(lines_scene(), aspect="1:1", crop="none", lines="auto", threads=1)
+    assert np.array_equal(alone.lines, straight.lines)
+    assert np.abs(alone.deformed - straight.deformed).max() <= 1e-9 * 320
