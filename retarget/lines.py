@@ -14,7 +14,7 @@ several pixels where the squeeze concentrates beside the object. This module
 The bending energy
 ------------------
 Each segment ``p -> q`` is sampled at ``n`` equally spaced points ``s_k`` (spacing ``h``,
-about half a cell edge). Their images ``f(s_k) = B_k w`` are linear in the deformed
+about a cell edge: :data:`SAMPLES_PER_EDGE`). Their images ``f(s_k) = B_k w`` are linear in the deformed
 vertices ``w`` through the barycentric coordinates of the faces holding them: the same
 rows as the point constraints (:func:`retarget.constraints.point_constraints`). The term
 is
@@ -104,8 +104,10 @@ INSIDE_OFFSET_FRACTION = 0.015
 #: Most segments kept, the longest: a texture of straight edges (brick) yields dozens,
 #: each adding fill to the factorisation.
 MAX_LINES = 32
-#: Samples per cell edge of the bending term.
-SAMPLES_PER_EDGE = 2.0
+#: Samples per cell edge of the bending term. A warp bends lines at the scale of cells; at
+#: 2 per edge the term's row sums grew 8 times for the same effect on the photos of
+#: bench/lines.py, and the solve's iterative refinement took up to 3 times the steps.
+SAMPLES_PER_EDGE = 1.0
 #: Samples per cell edge of the bending measure (:func:`line_bending`).
 MEASURE_SAMPLES_PER_EDGE = 3.0
 
