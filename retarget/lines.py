@@ -14,10 +14,10 @@ several pixels where the squeeze concentrates beside the object. This module
 The bending energy
 ------------------
 Each segment ``p -> q`` is sampled at ``n`` equally spaced points ``s_k`` (spacing ``h``,
-about a cell edge: :data:`SAMPLES_PER_EDGE`). Their images ``f(s_k) = B_k w`` are linear in the deformed
-vertices ``w`` through the barycentric coordinates of the faces holding them: the same
-rows as the point constraints (:func:`retarget.constraints.point_constraints`). The term
-is
+about a cell edge: :data:`SAMPLES_PER_EDGE`). Their images ``f(s_k) = B_k w`` are linear
+in the deformed vertices ``w`` through the barycentric coordinates of the faces holding
+them: the same rows as the point constraints
+(:func:`retarget.constraints.point_constraints`). The term is
 
     ``E_lines(w) = weight * A * sum_k (n . (f(s_{k-1}) - 2 f(s_k) + f(s_{k+1})) / h)^2``
 
@@ -94,6 +94,10 @@ MERGE_OFFSET = 2.0
 MERGE_GAP = 0.06
 #: A merged line's pieces cover at least this fraction of it.
 MERGE_COVERAGE = 0.5
+#: Merged lines at least this fraction of the minimum length long are merged again,
+#: across gaps up to this fraction of the longer side.
+LONG_FRACTION = 0.3
+LONG_GAP = 0.2
 #: A segment is inside an object when more than this fraction of it has importance at
 #: least ``object_level``.
 INSIDE_FRACTION = 0.5
@@ -221,6 +225,11 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
     ends = found.reshape(-1, 4).astype(np.float64)
     pieces = np.stack([ends[:, 0] + 1j * ends[:, 1], ends[:, 2] + 1j * ends[:, 3]], axis=1)
     segments = merge_collinear(pieces, MERGE_GAP * side)
+    # Lines already long bridge wider gaps (an occluder, a stretch of busy texture):
+    # a second pass over them alone, where chance alignments are rare.
+    long = np.abs(segments[:, 1] - segments[:, 0]) >= LONG_FRACTION * min_length * side
+    segments = np.concatenate([merge_collinear(segments[long], LONG_GAP * side),
+                               segments[~long]])
     segments = segments[np.abs(segments[:, 1] - segments[:, 0]) >= min_length * side]
     order = np.argsort(-np.abs(segments[:, 1] - segments[:, 0]), kind="stable")
     return segments[order]
