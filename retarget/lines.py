@@ -78,6 +78,8 @@ LINE_MODES = ("auto", "none")
 #: Default shortest segment kept, as a fraction of the image's longer side.
 DEFAULT_MIN_LENGTH = 0.15
 #: Default weight of the bending term (on the scale of the face weights, see the module).
+#: On the photos of bench/lines.py, 16 left lines bent by up to 1.8 px, 64 by 1.1 px at
+#: most; the objects' proportions hardly depend on it between 4 and 64.
 DEFAULT_WEIGHT = 64.0
 #: Shortest piece the fast line detector reports, working pixels.
 PIECE_LENGTH = 6

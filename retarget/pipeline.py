@@ -241,9 +241,10 @@ def retarget(
         of weight ``line_weight`` in the energy (:mod:`retarget.lines`); the result's
         ``lines`` and ``line_bending`` report them. The term is real linear, so it needs
         the real solve of ``boundary="sliding"``: with ``"fixed"`` no lines are used.
-        ``"none"`` by default: on ``bench/lines.py`` the term straightens the lines of
-        photos to within a pixel, but a line passing close to an object costs that
-        object up to 0.02 in proportion, and the call about a fifth more time.
+        ``"none"`` by default: on ``bench/lines.py`` the term brings the lines of photos
+        from 3-5 px of bending to about 1 px or less, but a line passing close to an
+        object costs that object up to 0.03 in proportion, and the call about 30 % more
+        time (the issue's targets are 0.01 and 15 %).
     line_min_length : float
         Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
     line_weight : float
