@@ -60,6 +60,16 @@ from retarget.importance import (
     working_image,
     working_shape,
 )
+from retarget.lines import DEFAULT_MIN_LENGTH as DEFAULT_LINE_MIN_LENGTH
+from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
+from retarget.lines import (
+    MAX_LINES,
+    check_lines,
+    find_segments,
+    line_bending,
+    line_energy_matrix,
+    outside_objects,
+)
 from retarget.mesh import MESH_KINDS, Mesh, regular_mesh
 from retarget.render import _check_sampling, render
 from retarget.solve import ConformalSolver
@@ -121,7 +131,8 @@ class RetargetResult:
         Fraction of the importance (importance x area) cut away, in [0, 1].
     timings : dict
         Seconds per stage: ``importance``, ``mesh`` (the mesh, its boundary constraints
-        and the face weights), ``solve``, ``render``, ``total``. Unless ``threads=1`` the
+        and the face weights), ``solve`` (with ``lines="auto"``, including ``lines``: the
+        segments' detection and bending term), ``render``, ``total``. Unless ``threads=1`` the
         mesh is built while the importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
@@ -130,6 +141,13 @@ class RetargetResult:
         cut), ``cell``, ``faces``, ``vertices``; ``shortcut`` (``"identity"``) when the
         output has the input's size and the identity map was returned without a solve
         and a render.
+    lines : (N, 2) complex array
+        The straight segments kept straight (``lines="auto"``): endpoints ``x + iy`` in
+        area coordinates of the input, longest first; empty for ``lines="none"``.
+    line_bending : (N,) float array
+        Each segment's bending in the output: the largest distance, in output pixels, of
+        its image from the chord between its end images
+        (:func:`retarget.lines.line_bending`).
     """
 
     image: NDArray
@@ -142,6 +160,8 @@ class RetargetResult:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     crop_window: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     importance_lost: float = 0.0
+    lines: NDArray[np.complex128] = field(default_factory=lambda: np.zeros((0, 2), complex))
+    line_bending: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def retarget(
@@ -163,6 +183,9 @@ def retarget(
     accuracy: str = "fast",
     threads: int | None = None,
     crop: str | float = "auto",
+    lines: Literal["auto", "none"] = "none",
+    line_min_length: float = DEFAULT_LINE_MIN_LENGTH,
+    line_weight: float = DEFAULT_LINE_WEIGHT,
 ) -> RetargetResult:
     """Change an image's aspect ratio, keeping its important regions undistorted.
 
@@ -215,6 +238,20 @@ def retarget(
         cutting through an object or a protected face are warped too, and the best
         scoring result is kept). ``crop_window`` and ``importance_lost`` of the result
         and ``diagnostics["crop"]`` say what was cut.
+    lines : {"auto", "none"}
+        Keep long straight lines straight? ``"auto"``: segments of the working image at
+        least ``line_min_length`` long, outside important objects, get a bending penalty
+        of weight ``line_weight`` in the energy (:mod:`retarget.lines`); the result's
+        ``lines`` and ``line_bending`` report them. The term is real linear, so it needs
+        the real solve of ``boundary="sliding"``: with ``"fixed"`` no lines are used.
+        ``"none"`` by default: on ``bench/lines.py`` the term brings the lines of photos
+        from 3-5 px of bending to about 1 px or less, but a line passing close to an
+        object costs that object up to 0.03 in proportion, and the call about 30 % more
+        time (the issue's targets are 0.01 and 15 %).
+    line_min_length : float
+        Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
+    line_weight : float
+        Weight of the bending term, >= 0, on the scale of the face weights.
     threads : int, optional
         Threads of the call: OpenCV and the compiled renderer use this many, and with more
         than one the mesh is built in a second thread while the importance is computed.
@@ -245,6 +282,7 @@ def retarget(
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
     crop_mode = check_crop(crop)
+    check_lines(lines, line_min_length, line_weight)
     floor_option = floor
     if isinstance(floor, str):
         if floor != "auto":
@@ -281,6 +319,10 @@ def retarget(
         pending = executor.submit(geometry) if executor is not None else None
         tic = time.perf_counter()
         small, _ = working_image(source, map_side)
+        use_lines = lines == "auto" and boundary == "sliding"
+        # The line detector (OpenCV, releasing the GIL) runs in the geometry's thread too.
+        found_lines = (executor.submit(find_segments, small, line_min_length)
+                       if use_lines and executor is not None else None)
         layers = importance_layers(
             small, importance, user_map=importance_map, protect_mask=protect_mask,
             mode=importance_mode,
@@ -305,10 +347,18 @@ def retarget(
                                 timings, started, interpolation, accuracy)
 
     tic = time.perf_counter()
+    found = (found_lines.result() if found_lines is not None else
+             find_segments(small, line_min_length) if use_lines else None)
+    segments, line_matrix = _line_term(found, importance_small, grid, coordinates,
+                                       line_weight)
+    if lines == "auto":
+        timings["lines"] = time.perf_counter() - tic
     deformed, weights, matrix, rounds = _solve_without_foldovers(
-        grid, coordinates, weights, constraints, float(out_width), float(out_height)
+        grid, coordinates, weights, constraints, float(out_width), float(out_height),
+        line_matrix,
     )
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
+    bending = line_bending(grid, deformed, segments, coordinates)
     timings["solve"] = time.perf_counter() - tic
 
     if crop_mode != "none":
@@ -316,7 +366,8 @@ def retarget(
         options = dict(mesh=mesh, coordinates=coordinates, cell=cell, boundary=boundary,
                        importance=importance, importance_mode=importance_mode,
                        floor=floor_option, gamma=gamma, interpolation=interpolation,
-                       accuracy=accuracy, threads=threads)
+                       accuracy=accuracy, threads=threads, lines=lines,
+                       line_min_length=line_min_length, line_weight=line_weight)
         cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
                            (out_width, out_height), importance_map, protect_mask, options)
         if cropped is not None:
@@ -352,6 +403,7 @@ def retarget(
         image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
         crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
+        lines=segments, line_bending=bending,
     )
 
 
@@ -384,6 +436,7 @@ def _solve_without_foldovers(
     constraints: Constraints,
     target_width: float,
     target_height: float,
+    line_matrix: sp.csr_matrix | None = None,
 ) -> tuple[NDArray[np.complex128], NDArray[np.float64], sp.csr_matrix, int]:
     """Solve; while deformed faces over the target fold over, stiffen them and retry.
 
@@ -445,7 +498,7 @@ def _solve_without_foldovers(
         nonlocal solver
         matrix = conformal_energy_matrix(grid, coordinates, trial)
         if solver is None:
-            solver = ConformalSolver(matrix, constraints)
+            solver = ConformalSolver(matrix, constraints, extra=line_matrix)
         else:
             solver.refactor(matrix)
         deformed = solver.solve()
@@ -547,7 +600,7 @@ def _cropped(
         result, importance=importance,
         mesh=dataclasses.replace(result.mesh, vertices=result.mesh.vertices + offset),
         crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
-        timings=dict(result.timings),
+        timings=dict(result.timings), lines=result.lines + offset,
     )
 
 
@@ -729,3 +782,25 @@ def _identity_result(
         weights=weights, energy=0.0, timings=timings, diagnostics=diagnostics,
         crop_window=(0.0, 0.0, float(grid.width), float(grid.height)),
     )
+
+
+def _line_term(
+    found: NDArray[np.complex128] | None,
+    importance: NDArray[np.float32],
+    grid: Mesh,
+    coordinates: str,
+    weight: float,
+) -> tuple[NDArray[np.complex128], sp.csr_matrix | None]:
+    """The segments found in the working image (:func:`retarget.lines.find_segments`)
+    outside objects, in area coordinates of the mesh, and their bending term
+    (:mod:`retarget.lines`); none when ``found`` is None (``lines="none"``)."""
+    if found is None:
+        return np.zeros((0, 2), np.complex128), None
+    found = outside_objects(found, importance, OBJECT_LEVEL)[:MAX_LINES]
+    # Working-image pixel centres -> area coordinates of the input.
+    scale_x, scale_y = grid.width / importance.shape[1], grid.height / importance.shape[0]
+    area = found + (0.5 + 0.5j)
+    segments = area.real * scale_x + 1j * area.imag * scale_y
+    if segments.shape[0] == 0 or weight == 0:
+        return segments, None
+    return segments, line_energy_matrix(grid, segments, coordinates, weight)
