@@ -413,10 +413,6 @@ FOLDOVER_ROUNDS = 8
 FOLDOVER_STIFFENING = 4.0
 #: Faces squeezed under this fraction of the plain stretch's area are about to fold.
 FOLDOVER_NEAR_AREA = 0.25
-#: Faces squeezed under this fraction of the plain stretch's area count as folded: their
-#: shape is gone (sigma ratios of 10 and more measured) and the renderer's inversion is
-#: ill-conditioned there (a chelsea 1:1 solve left such a cell a pixel it could not invert).
-FOLDOVER_CRUSHED_AREA = 0.12
 #: Most a face about to fold is stiffened by in one round (by ``NEAR_AREA / area ratio``).
 FOLDOVER_NEAR_STIFFENING = 4.0
 #: Half width, in cell edges, of the band across the squeeze through each fold.
@@ -502,8 +498,7 @@ def _solve_without_foldovers(
         else:
             solver.refactor(matrix)
         deformed = solver.solve()
-        return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height,
-                                                 FOLDOVER_CRUSHED_AREA * plain_area)
+        return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height)
 
     deformed, matrix, folded = attempt(weights)
     while folded.any() and rounds < FOLDOVER_ROUNDS:
@@ -630,12 +625,10 @@ def _near_any(
 
 
 def _relevant_folds(
-    polygons: NDArray[np.complex128], target_width: float, target_height: float,
-    minimum_area: NDArray[np.float64] | float = 0.0,
+    polygons: NDArray[np.complex128], target_width: float, target_height: float
 ) -> NDArray[np.bool_]:
-    """Faces whose signed area is at most ``minimum_area`` (non-positive: folded) and whose
-    bounding box meets the open target."""
-    folded = signed_area(polygons) <= minimum_area
+    """Faces with non-positive signed area whose bounding box meets the open target."""
+    folded = signed_area(polygons) <= 0
     x, y = polygons.real, polygons.imag
     meets = (
         (x.max(axis=1) > 0) & (x.min(axis=1) < target_width)
