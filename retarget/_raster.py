@@ -24,7 +24,9 @@ values and ``d/dzbar`` together; ``f = sum_j B_j t_j``, ``f_zbar = sum_j t_j dB_
 step of DESIGN.md), ``d = (conj(f_z) e - f_zbar conj(e)) / (|f_z|^2 - |f_zbar|^2)``, halved
 until the residual ``|w - f(z)|`` decreases (at most :data:`MAX_BACKTRACKS` times; a
 singular Jacobian takes the steepest descent direction), stopped at ``|w - f| <= tol``, after
-``max_iter`` steps, or when no step length decreases the residual.
+``max_iter`` steps, or when no step length decreases the residual twice: a point that
+stalls (a strongly distorted cell) is started once more from the face's centre, and
+reported as not converged only if it stalls again.
 
 Coherence. The pixels of a face are visited row by row, left to right. From the fourth
 pixel of a span on, the start is the quadratic extrapolation ``3 z_1 - 3 z_2 + z_3`` of
@@ -561,7 +563,15 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                         elif not r < res:  # also for NaN
                             backtracks += 1
                             if backtracks >= MAX_BACKTRACKS:
-                                break
+                                if restarted:
+                                    break
+                                # Stalled in a strongly distorted cell: once more from
+                                # the face's centre (a pixel that fails again is reported).
+                                restarted = True
+                                trial = False
+                                full = True
+                                qx, qy = scx, scy
+                                continue
                             length *= 0.5
                             qx = zx + length * dx
                             qy = zy + length * dy
@@ -663,7 +673,15 @@ def _invert_point(P, n, p, wx, wy, zx, zy, tol, max_iter, scale, cx, cy, trust):
         elif not r < res:  # also for NaN
             backtracks += 1
             if backtracks >= MAX_BACKTRACKS:
-                break
+                if restarted:
+                    break
+                # Stalled in a strongly distorted cell: once more from the face's centre
+                # (a point that fails again is reported as not converged).
+                restarted = True
+                trial = False
+                full = True
+                qx, qy = cx, cy
+                continue
             length *= 0.5
             qx = zx + length * dx
             qy = zy + length * dy

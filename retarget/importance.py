@@ -682,13 +682,13 @@ def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
 
 
 #: The salient-object cue works at most this many pixels on the long side: objects worth
-#: keeping span many cells, and the coarser copy averages background texture away.
-OBJECT_SIDE = 128
-#: Raster passes of the minimum barrier distance transform, forward and backward. Zhang
-#: et al. use three; on bench/objects.py two gave the same proportions (worst single
-#: object 1.115 against 1.108, scenes within 0.006) at two thirds of the kernel's time,
-#: which keeps the cue within the fine-grained cue's cost.
-BARRIER_PASSES = 2
+#: keeping span many cells, and the coarser copy averages background texture away (112
+#: rather than 128 keeps the cue within the fine-grained cue's time).
+OBJECT_SIDE = 112
+#: Raster passes of the minimum barrier distance transform (three, as Zhang et al.; two
+#: gave the same proportions on bench/objects.py but left more cells bent inwards, which
+#: the Wachspress and Laplace renderers could not invert).
+BARRIER_PASSES = 3
 
 
 def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
