@@ -39,6 +39,7 @@ from retarget.element import (
 )
 from retarget.energy import conformal_energy_matrix, face_distortion
 from retarget.importance import face_weights, importance_map
+from retarget.interactive import Retargeter
 from retarget.invert import InversionResult, invert_barycentric
 from retarget.mesh import MESH_KINDS, Mesh, locate, mesh_with_vertex_count, regular_mesh
 from retarget.pipeline import RetargetResult, retarget
@@ -54,6 +55,7 @@ __all__ = [
     "Mesh",
     "RenderResult",
     "RetargetResult",
+    "Retargeter",
     "barycentric_coordinates",
     "conformal_energy_matrix",
     "conformal_matrix",

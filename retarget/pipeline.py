@@ -32,7 +32,13 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from retarget.constraints import Constraints, sliding_border, stretched_boundary
+from retarget.constraints import (
+    Constraints,
+    combine_constraints,
+    point_constraints,
+    sliding_border,
+    stretched_boundary,
+)
 from retarget.coordinates import FAMILIES, signed_area
 from retarget.crop import (
     CUT_WEIGHT,
@@ -59,16 +65,20 @@ from retarget.importance import (
     working_image,
     working_shape,
 )
-from retarget.mesh import MESH_KINDS, Mesh, regular_mesh
+from retarget.mesh import MESH_KINDS, Mesh, locate, regular_mesh
 from retarget.render import render
 from retarget.solve import ConformalSolver
 
 __all__ = [
     "MAX_ASPECT",
+    "MAX_POINTS",
     "MAX_SCALE",
     "MAX_SIDE",
+    "Handles",
     "RetargetResult",
+    "check_points",
     "default_cell",
+    "handle_constraints",
     "parse_aspect",
     "retarget",
     "target_size",
@@ -78,6 +88,8 @@ __all__ = [
 MAX_ASPECT = 20.0
 #: The most an axis may be enlarged or shrunk by.
 MAX_SCALE = 8.0
+#: Most handles (``points``) of one call: each adds up to two rows to the solve.
+MAX_POINTS = 64
 #: Largest output side in pixels.
 MAX_SIDE = 16384
 #: Cells across the shorter side of the image by default.
@@ -160,6 +172,7 @@ def retarget(
     accuracy: str = "fast",
     threads: int | None = None,
     crop: str | float = "auto",
+    points: PointsLike | None = None,
 ) -> RetargetResult:
     """Change an image's aspect ratio, keeping its important regions undistorted.
 
@@ -211,7 +224,16 @@ def retarget(
         important, the windows of the source that lose the least importance without
         cutting through an object or a protected face are warped too, and the best
         scoring result is kept). ``crop_window`` and ``importance_lost`` of the result
-        and ``diagnostics["crop"]`` say what was cut.
+        and ``diagnostics["crop"]`` say what was cut. With ``points``, ``"auto"`` does
+        not crop (the handles say where content goes) and a number is refused.
+    points : sequence of ((x, y), (x', y')), optional
+        Handles: the source pixel position ``(x, y)`` lands at the output position
+        ``(x', y')``, up to the solve's accuracy (paper §5.1: in-face point constraints
+        through the barycentric coordinates of the face holding the point). Pixel
+        coordinates: pixel ``(row r, column c)`` is at ``(c, r)``; positions in between
+        are allowed, from ``-0.5`` to ``W - 0.5``. One target coordinate may be ``None``
+        (``(x', None)``): the point is pinned on the other axis only. At most
+        :data:`MAX_POINTS`, no two in one mesh face.
     threads : int, optional
         Threads of the call: OpenCV and the compiled renderer use this many, and with more
         than one the mesh is built in a second thread while the importance is computed.
@@ -228,7 +250,9 @@ def retarget(
         Naming the parameter, for a non-image ``image``, an image under 2 x 2 pixels, an
         aspect or size beyond the documented limits (:data:`MAX_ASPECT`,
         :data:`MAX_SCALE`, :data:`MAX_SIDE`), both or neither of ``aspect`` and ``size``,
-        a bad option, or NaN in a user map.
+        a bad option, NaN in a user map, or bad ``points`` (outside the input or the
+        output, non-finite, more than :data:`MAX_POINTS`, two in one face, or
+        contradicting the border).
     """
     started = time.perf_counter()
     source = _check_image(image)
@@ -242,6 +266,11 @@ def retarget(
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
     edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
     crop_mode = check_crop(crop)
+    handles = check_points(points, (cols, rows), (out_width, out_height))
+    if handles is not None:
+        if crop_mode not in ("auto", "none"):
+            raise ValueError(f"crop must be 'auto' or 'none' with points, got {crop!r}")
+        crop_mode = "none"
     floor_option = floor
     if isinstance(floor, str):
         if floor != "auto":
@@ -259,8 +288,11 @@ def retarget(
     def border(grid: Mesh, width: float, height: float) -> Constraints:
         """The boundary constraints onto a ``width`` x ``height`` target."""
         if boundary == "sliding":
-            return sliding_border(grid, width, height, coordinates)
-        return stretched_boundary(grid, width, height)
+            frame = sliding_border(grid, width, height, coordinates)
+        else:
+            frame = stretched_boundary(grid, width, height)
+        return frame if handles is None else combine_constraints(
+            frame, handle_constraints(grid, handles, coordinates))
 
     def geometry() -> tuple[Mesh, Constraints, NDArray[np.intp], float]:
         """The mesh, the boundary constraints and the face of every importance-map pixel:
@@ -302,9 +334,14 @@ def retarget(
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
 
     tic = time.perf_counter()
-    deformed, weights, matrix, rounds = _solve_without_foldovers(
-        grid, coordinates, weights, constraints, float(out_width), float(out_height)
-    )
+    try:
+        deformed, weights, matrix, rounds = _solve_without_foldovers(
+            grid, coordinates, weights, constraints, float(out_width), float(out_height)
+        )
+    except ValueError as error:
+        if handles is None:
+            raise
+        raise ValueError(f"points contradict each other or the border: {error}") from None
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
     timings["solve"] = time.perf_counter() - tic
 
@@ -679,3 +716,138 @@ def _check_image(image: ArrayLike) -> NDArray:
     if not 1 / MAX_ASPECT <= array.shape[1] / array.shape[0] <= MAX_ASPECT:
         raise ValueError(f"image has an aspect ratio beyond {MAX_ASPECT:g}:1: {array.shape[:2]}")
     return array
+
+
+# ------------------------------------------------------------------ handles (points)
+
+#: ``[((x, y), (x', y')), ...]``, one target coordinate possibly None.
+PointsLike = Any
+
+
+@dataclass(frozen=True, eq=False)
+class Handles:
+    """Checked handles in area coordinates (pixel position + 0.5).
+
+    Attributes
+    ----------
+    sources : (K,) complex array
+        Source positions, inside ``[0, W] x [0, H]``.
+    target_x, target_y : (K,) float arrays
+        Target coordinates inside ``[0, W'] x [0, H']``; NaN where the axis is free.
+    """
+
+    sources: NDArray[np.complex128]
+    target_x: NDArray[np.float64]
+    target_y: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return int(self.sources.size)
+
+
+def check_points(
+    points: PointsLike | None, source_size: tuple[int, int], out_size: tuple[int, int]
+) -> Handles | None:
+    """Parse and check ``points`` of :func:`retarget` (pixel coordinates) into area ones.
+
+    Parameters
+    ----------
+    points : sequence of ((x, y), (x', y')) or None
+        ``x', y'`` may be None (one of them at most).
+    source_size, out_size : (width, height)
+
+    Returns
+    -------
+    handles : Handles or None
+        None for no points (None or empty).
+
+    Raises
+    ------
+    ValueError
+        Naming ``points``: not pairs of pairs, non-finite, outside the input or output
+        (pixel positions from -0.5 to size - 0.5), on the input's border with a target
+        off that side of the output, both target coordinates None, or more than
+        :data:`MAX_POINTS`.
+    """
+    if points is None:
+        return None
+    if isinstance(points, str | bytes) or not hasattr(points, "__len__"):
+        raise ValueError(f"points must be a sequence of ((x, y), (x', y')) pairs, got {points!r}")
+    if len(points) == 0:
+        return None
+    if len(points) > MAX_POINTS:
+        raise ValueError(f"points must hold at most {MAX_POINTS} handles, got {len(points)}")
+    values = np.full((len(points), 4), np.nan)
+    for k, pair in enumerate(points):  # at most MAX_POINTS: not a hot loop
+        try:
+            (x, y), (tx, ty) = pair
+            values[k] = [float(x), float(y), np.nan if tx is None else float(tx),
+                         np.nan if ty is None else float(ty)]
+            if tx is None and ty is None:
+                raise ValueError("both target coordinates are None")
+            if any(v is not None and not math.isfinite(float(v)) for v in (x, y, tx, ty)):
+                raise ValueError("a coordinate is not finite")
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"points[{k}] must be ((x, y), (x', y')) with finite numbers and at most one "
+                f"target coordinate None, got {pair!r} ({error})") from None
+    values += 0.5  # pixel centres -> area coordinates
+    for (width, height), (first, name) in ((source_size, (0, "input")),
+                                           (out_size, (2, "output"))):
+        x, y = values[:, first], values[:, first + 1]
+        outside = (x < 0) | (x > width) | (y < 0) | (y > height)
+        if outside.any():
+            k = int(np.flatnonzero(outside)[0])
+            raise ValueError(
+                f"points[{k}] lies outside the {name} ({width} x {height}, pixel positions "
+                f"from -0.5 to size - 0.5): {points[k]!r}")
+    # The border slides along the output's sides: a point on it must stay on its side.
+    for axis, (length, out_length) in enumerate(zip(source_size, out_size, strict=True)):
+        source, target = values[:, axis], values[:, 2 + axis]
+        for side, goal in ((0.0, 0.0), (float(length), float(out_length))):
+            leaves = (source == side) & ~np.isnan(target) & (target != goal)
+            if leaves.any():
+                k = int(np.flatnonzero(leaves)[0])
+                raise ValueError(
+                    f"points[{k}] lies on the input's border, so its target must stay on "
+                    f"that side of the output ({'xy'[axis]}' = {goal - 0.5:g}) or be None: "
+                    f"{points[k]!r}")
+    return Handles(sources=values[:, 0] + 1j * values[:, 1], target_x=values[:, 2],
+                   target_y=values[:, 3])
+
+
+def handle_constraints(grid: Mesh, handles: Handles, coordinates: str) -> Constraints:
+    """Point constraints of the handles: complex rows where both target coordinates are
+    given, real row constraints (one axis) where one is None.
+
+    Raises
+    ------
+    ValueError
+        Naming ``points``, if two handles lie in one face (they would fight over its
+        shape; the rows may also be dependent).
+    """
+    face = locate(grid, handles.sources)
+    shared = np.flatnonzero(np.bincount(face, minlength=grid.faces.shape[0]) > 1)
+    if shared.size:
+        index = np.flatnonzero(face == shared[0])[:2]
+        raise ValueError(
+            f"points[{index[0]}] and points[{index[1]}] lie in one mesh face; move them "
+            f"apart by at least a cell ({grid.edge:.3g} px)")
+    both = ~np.isnan(handles.target_x) & ~np.isnan(handles.target_y)
+    full = point_constraints(
+        grid, handles.sources[both],
+        handles.target_x[both] + 1j * handles.target_y[both], coordinates)
+    one = ~both
+    if not one.any():
+        return full
+    rows = point_constraints(grid, handles.sources[one], handles.sources[one], coordinates)
+    axes = np.isnan(handles.target_x[one]).astype(np.intp)  # 0: x given, 1: y given
+    values = np.where(axes == 0, handles.target_x[one], handles.target_y[one])
+    count = grid.vertices.shape[0]
+    nothing = np.zeros(0, np.complex128)
+    axis = Constraints(
+        sp.csr_matrix((0, count), dtype=np.complex128), nothing, nothing,
+        np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0), nothing,
+        row_operator=rows.operator.real, row_axes=axes, row_values=values,
+        row_points=handles.sources[one],
+    )
+    return combine_constraints(full, axis)

@@ -1,0 +1,148 @@
+"""Handles (``points``) of retarget() and the prepared problem of Retargeter."""
+
+import numpy as np
+import pytest
+from skimage import data
+
+from retarget import Retargeter
+from retarget.constraints import point_constraints
+from retarget.pipeline import MAX_POINTS, retarget
+
+SIZE = (100, 128)  # 128 x 128 -> 100 x 128
+OPTIONS = dict(floor=0.2)
+
+
+@pytest.fixture(scope="module")
+def photo() -> np.ndarray:
+    return np.ascontiguousarray(data.astronaut()[::4, ::4])
+
+
+def marked_scene(x: int, y: int) -> np.ndarray:
+    """Weak gray texture with a white 3 x 3 mark centred on pixel (x, y)."""
+    rng = np.random.default_rng(3)
+    image = np.clip(110 + rng.normal(0, 3, (96, 128)), 0, 255).astype(np.uint8)
+    image[y - 1:y + 2, x - 1:x + 2] = 255
+    return image
+
+
+def mark_centre(image: np.ndarray) -> complex:
+    excess = np.maximum(image.astype(float) - 140.0, 0.0)
+    rows, cols = np.mgrid[: image.shape[0], : image.shape[1]]
+    return complex((excess * cols).sum() / excess.sum(), (excess * rows).sum() / excess.sum())
+
+
+def image_of(result, source: tuple[float, float]) -> complex:
+    """Where the solved map sends a source pixel position (pixel coordinates)."""
+    rows = point_constraints(result.mesh, [complex(*source) + 0.5 + 0.5j], [0])
+    return complex((rows.operator @ result.deformed)[0]) - (0.5 + 0.5j)
+
+
+def test_marked_pixel_lands_on_its_target_after_update():
+    editor = Retargeter(marked_scene(40, 30), size=(80, 96),
+                        points=[((40, 30), (30, 30))], importance="none", **OPTIONS)
+    # Drags that fold no face: a fold next to the mark smears it (a 20 px drag against
+    # the squeeze, to (50, 20), folds one face and moves the mark's centroid by 1.07 px).
+    for target in ((24.0, 40.0), (35.0, 30.0), (26.5, 31.25)):
+        result = editor.update([((40, 30), target)])
+        assert result.diagnostics["folded_faces"] == 0
+        assert abs(mark_centre(result.image) - complex(*target)) < 0.5
+
+
+def test_points_are_met_exactly_on_both_axes_and_on_one(photo):
+    points = [((64, 64), (70, 60)), ((100, 30), (None, 20.5)), ((20, 100), (10.25, None))]
+    result = retarget(photo, size=SIZE, points=points, **OPTIONS)
+    assert image_of(result, (64, 64)) == pytest.approx(70 + 60j, abs=1e-9)
+    assert image_of(result, (100, 30)).imag == pytest.approx(20.5, abs=1e-9)
+    assert image_of(result, (20, 100)).real == pytest.approx(10.25, abs=1e-9)
+    free = retarget(photo, size=SIZE, crop="none", **OPTIONS)
+    assert abs(image_of(free, (64, 64)) - (70 + 60j)) > 1.0  # the handle moved something
+
+
+@pytest.mark.parametrize("change", ["targets", "sources", "size"])
+def test_update_equals_a_fresh_retarget(photo, change):
+    first = [((64, 64), (70, 60)), ((100, 30), (None, 20))]
+    editor = Retargeter(photo, size=SIZE, points=first, **OPTIONS)
+    assert editor.result.diagnostics["stiffening_rounds"] == 0
+    size = SIZE
+    if change == "targets":
+        points = [((64, 64), (75, 62)), ((100, 30), (None, 23))]
+    elif change == "sources":
+        points = [((50, 70), (40, 66)), ((20, 20), (15, None))]
+    else:
+        points, size = [((64, 64), (60, 64))], (90, 128)
+    updated = editor.update(points, size=size)
+    assert updated.diagnostics["refactored"] == (change != "targets")
+    fresh = retarget(photo, size=size, points=points, crop="none", **OPTIONS)
+    assert fresh.diagnostics["stiffening_rounds"] == 0
+    np.testing.assert_allclose(updated.deformed, fresh.deformed, rtol=0, atol=1e-9)
+    assert updated.image.shape == fresh.image.shape
+    assert np.abs(updated.image.astype(int) - fresh.image).max() <= 1
+
+
+def test_preview_renders_smaller_and_solves_at_full_size(photo):
+    editor = Retargeter(photo, size=SIZE, **OPTIONS)
+    preview = editor.update([((64, 64), (50, 64))], preview=32)
+    assert preview.image.shape[:2] == (32, 25)
+    assert image_of(preview, (64, 64)) == pytest.approx(50 + 64j, abs=1e-9)
+    assert editor.update(preview=None).image.shape[:2] == (128, 100)
+
+
+def test_no_points_is_the_plain_retarget(photo):
+    plain = retarget(photo, size=SIZE, crop="none", **OPTIONS)
+    empty = retarget(photo, size=SIZE, points=[], crop="none", **OPTIONS)
+    np.testing.assert_array_equal(plain.deformed, empty.deformed)
+    editor = Retargeter(photo, size=SIZE, **OPTIONS)
+    np.testing.assert_allclose(editor.update().deformed, plain.deformed, atol=1e-9)
+
+
+def test_points_turn_the_automatic_crop_off(photo):
+    result = retarget(photo, aspect="9:16", points=[((64, 64), (36, 64))])
+    assert result.diagnostics["crop"] == 0.0
+    with pytest.raises(ValueError, match="crop"):
+        retarget(photo, aspect="9:16", crop=0.2, points=[((64, 64), (36, 64))])
+
+
+@pytest.mark.parametrize(
+    ("points", "message"),
+    [
+        ([((-1, 5), (5, 5))], "outside the input"),
+        ([((5, 128), (5, 5))], "outside the input"),
+        ([((5, 5), (100, 5))], "outside the output"),
+        ([((5, 5), (5, -0.6))], "outside the output"),
+        ([((np.nan, 5), (5, 5))], "finite"),
+        ([((5, 5), (np.inf, 5))], "finite"),
+        ([((5, 5), (None, None))], "None"),
+        ([((5, 5), "up")], "points\\[0\\]"),
+        ([(5, 5)], "points\\[0\\]"),
+        ("((5, 5), (5, 5))", "points must be a sequence"),
+        ([((60, 60), (50, 60)), ((61, 60), (52, 60))], "one mesh face"),
+        ([((float(k), 5.0), (5.0, 5.0)) for k in range(MAX_POINTS + 1)], "at most"),
+    ],
+)
+def test_bad_points_raise_naming_points(photo, points, message):
+    with pytest.raises(ValueError, match=message) as error:
+        retarget(photo, size=SIZE, points=points, **OPTIONS)
+    assert "points" in str(error.value)
+    editor = Retargeter(photo, size=SIZE, **OPTIONS)
+    with pytest.raises(ValueError, match="points"):
+        editor.update(points)
+
+
+def test_points_on_the_border_stay_on_their_side(photo):
+    # A point on the left border asked to leave it would fight the sliding border.
+    with pytest.raises(ValueError, match="points\\[0\\] lies on the input's border"):
+        retarget(photo, size=SIZE, points=[((-0.5, 64), (20, 64))], **OPTIONS)
+    with pytest.raises(ValueError, match="points\\[0\\] lies on the input's border"):
+        retarget(photo, size=SIZE, points=[((30, 127.5), (20, 100))], **OPTIONS)
+    sliding = retarget(photo, size=SIZE, points=[((-0.5, 64), (-0.5, 50))], **OPTIONS)
+    assert image_of(sliding, (-0.5, 64)) == pytest.approx(-0.5 + 50j, abs=1e-9)
+
+
+def test_retargeter_refuses_crop_and_bad_preview(photo):
+    with pytest.raises(ValueError, match="crop"):
+        Retargeter(photo, size=SIZE, crop="auto")
+    editor = Retargeter(photo, size=SIZE, **OPTIONS)
+    with pytest.raises(ValueError, match="preview"):
+        editor.update(preview=3)
+    with pytest.raises(ValueError, match="size"):
+        editor.update(size=(1, 128))
