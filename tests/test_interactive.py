@@ -17,11 +17,13 @@ def photo() -> np.ndarray:
     return np.ascontiguousarray(data.astronaut()[::4, ::4])
 
 
-def marked_scene(x: int, y: int) -> np.ndarray:
-    """Weak gray texture with a white 3 x 3 mark centred on pixel (x, y)."""
+def marked_scene(x: int, y: int, shape: tuple[int, int] = (96, 128), mark: int = 3
+                 ) -> np.ndarray:
+    """Weak gray texture with a white ``mark`` x ``mark`` square whose top-left pixel is
+    ``(x - mark // 2, y - mark // 2)`` (centred on pixel (x, y) when ``mark`` is odd)."""
     rng = np.random.default_rng(3)
-    image = np.clip(110 + rng.normal(0, 3, (96, 128)), 0, 255).astype(np.uint8)
-    image[y - 1:y + 2, x - 1:x + 2] = 255
+    image = np.clip(110 + rng.normal(0, 3, shape), 0, 255).astype(np.uint8)
+    image[y - mark // 2:y - mark // 2 + mark, x - mark // 2:x - mark // 2 + mark] = 255
     return image
 
 

@@ -134,7 +134,7 @@ def add_parser(commands: argparse._SubParsersAction, parents: list) -> None:
                         "timings (seconds), energy, error")
     parser.add_argument("--quiet", action="store_true",
                         help="no per-image lines or progress bar, only the summary")
-    add_retarget_arguments(parser)
+    add_retarget_arguments(parser, relative_points=True)
     add_server_arguments(parser)
     cluster = parser.add_argument_group("cluster processing (pip install "
                                         "'retarget[distributed]')")

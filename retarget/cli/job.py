@@ -86,7 +86,8 @@ def run_local(image: np.ndarray, options: RetargetOptions, *, threads: int | Non
     from retarget.pipeline import retarget
 
     mask = load_mask(options.protect, files) if options.protect else None
-    return retarget(image, **options.pipeline_kwargs(), protect_mask=mask, threads=threads)
+    size = (image.shape[1], image.shape[0])
+    return retarget(image, **options.pipeline_kwargs(size), protect_mask=mask, threads=threads)
 
 
 def prepare_worker() -> None:
@@ -203,7 +204,12 @@ def retarget_remote(client: Any, data: bytes, name: str, options: RetargetOption
     """
     wanted = fmt if fmt in SERVICE_FORMATS else "png"
     mask = LOCAL_FILES.read(options.protect) if options.protect else None
-    reply = client.retarget(data, name, options.form_fields(wanted), mask=mask)
+    size = None
+    if options.points and options.relative_points:
+        from retarget.cli.client import probe_size
+
+        size = probe_size(data)
+    reply = client.retarget(data, name, options.form_fields(wanted, size), mask=mask)
     payload = reply.image
     if wanted != fmt:
         payload = encode_image(decode_image(payload).image, fmt)

@@ -8,6 +8,8 @@ library, whose ``ValueError`` becomes one line at the edge (exit status 1).
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -81,6 +83,10 @@ class RetargetOptions:
     protect: str | None = None
     format: str | None = None
     quality: int | None = None
+    #: Handles ``((x, y), (x', y'))`` of ``--point``; a target coordinate may be None.
+    points: tuple = ()
+    #: ``points`` are fractions of the width and height (``batch``), not pixels (``run``).
+    relative_points: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> RetargetOptions:
@@ -89,6 +95,8 @@ class RetargetOptions:
             aspect=args.aspect, size=args.size, mesh=args.mesh, coordinates=args.coordinates,
             cell=args.cell, boundary=args.boundary, importance=args.importance,
             crop=args.crop, protect=args.protect, format=args.format, quality=args.quality,
+            points=tuple(args.point or ()),
+            relative_points=getattr(args, "relative_points", False),
         )
 
     @property
@@ -98,22 +106,50 @@ class RetargetOptions:
             return f"{self.size[0]}x{self.size[1]}"
         return re.sub(r"[:/]", "x", str(self.aspect)).replace(" ", "")
 
-    def pipeline_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`retarget.pipeline.retarget` (without the mask)."""
-        return {
+    def pipeline_kwargs(self, source_size: tuple[int, int] | None = None) -> dict[str, Any]:
+        """Keyword arguments of :func:`retarget.pipeline.retarget` (without the mask).
+
+        ``source_size`` (width, height) of the image is needed for relative points.
+        """
+        kwargs = {
             "aspect": self.aspect, "size": self.size, "mesh": self.mesh,
             "coordinates": self.coordinates, "cell": self.cell, "boundary": self.boundary,
             "importance": parse_importance_method(self.importance),
             "crop": check_crop(self.crop),
         }
+        if self.points:
+            kwargs["points"] = self.pixel_points(source_size)
+        return kwargs
+
+    def pixel_points(self, source_size: tuple[int, int] | None) -> list:
+        """The handles in pixel coordinates of the image (``source_size``: width, height)
+        and of its output; relative ones are fractions of the sides, 0 to 1 edge to edge."""
+        if not self.relative_points:
+            return [list(point) for point in self.points]
+        if source_size is None:
+            raise ValueError("points are relative: the image size is needed")
+        from retarget.pipeline import target_size
+
+        width, height = source_size
+        out_w, out_h = target_size(width, height, aspect=self.aspect, size=self.size)
+
+        def scaled(value: float | None, length: int) -> float | None:
+            return None if value is None else value * length - 0.5
+
+        return [((scaled(x, width), scaled(y, height)), (scaled(tx, out_w), scaled(ty, out_h)))
+                for (x, y), (tx, ty) in self.points]
 
     def quality_for(self, fmt: str) -> int | None:
         """The quality to encode ``fmt`` with: ``--quality`` for JPEG and WebP, else None."""
         return self.quality if fmt in QUALITY_FORMATS else None
 
-    def form_fields(self, fmt: str) -> dict[str, str]:
-        """The service's form fields (``POST /retarget``) for an output format."""
+    def form_fields(self, fmt: str, source_size: tuple[int, int] | None = None
+                    ) -> dict[str, str]:
+        """The service's form fields (``POST /retarget``) for an output format;
+        ``source_size`` (width, height) as for :meth:`pipeline_kwargs`."""
         fields: dict[str, str] = {}
+        if self.points:
+            fields["points"] = json.dumps(self.pixel_points(source_size))
         if self.size is not None:
             fields["width"], fields["height"] = str(self.size[0]), str(self.size[1])
         else:
@@ -188,6 +224,28 @@ def _crop(text: str) -> str:
     return text.strip().lower()
 
 
+_NUMBER = r"\s*([-+0-9.eE]+|nan|inf)\s*"
+_TARGET = r"\s*([-+0-9.eE]+|nan|inf|_)\s*"
+
+
+def _point(text: str) -> tuple[tuple[float, float], tuple[float | None, float | None]]:
+    """``X,Y:X2,Y2``; ``_`` for a free target coordinate (``X,Y:X2,_``)."""
+    match = re.fullmatch(f"{_NUMBER},{_NUMBER}:{_TARGET},{_TARGET}", text, flags=re.I)
+    try:
+        if not match:
+            raise ValueError
+        x, y, tx, ty = (None if group == "_" else float(group) for group in match.groups())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"point must be X,Y:X2,Y2 (numbers; _ for a free target coordinate), got {text!r}"
+        ) from None
+    if any(v is not None and not math.isfinite(v) for v in (x, y, tx, ty)):
+        raise argparse.ArgumentTypeError(f"point must hold finite numbers, got {text!r}")
+    if tx is None and ty is None:
+        raise argparse.ArgumentTypeError(f"point must keep one target coordinate, got {text!r}")
+    return (x, y), (tx, ty)
+
+
 def _importance(text: str) -> str:
     try:
         parse_importance_method(text)
@@ -199,8 +257,13 @@ def _importance(text: str) -> str:
 # ------------------------------------------------------------------------ argument groups
 
 
-def add_retarget_arguments(parser: argparse.ArgumentParser) -> None:
-    """The target and the pipeline's options, and the output encoding."""
+def add_retarget_arguments(parser: argparse.ArgumentParser, *,
+                           relative_points: bool = False) -> None:
+    """The target and the pipeline's options, and the output encoding.
+
+    ``relative_points``: ``--point`` takes fractions of the width and height (``batch``,
+    where they must mean something for every image), else pixels.
+    """
     target = parser.add_argument_group("target (one is required)")
     exclusive = target.add_mutually_exclusive_group(required=True)
     exclusive.add_argument(
@@ -237,6 +300,14 @@ def add_retarget_arguments(parser: argparse.ArgumentParser) -> None:
         "measures better), none (the warp alone) or the most of the squeezed side that may "
         "be cut, 0 to 0.5 (default: %(default)s)",
     )
+    where = ("fractions of the width and height, 0 to 1 edge to edge" if relative_points
+             else "pixels, pixel (row r, column c) at (c, r)")
+    method.add_argument(
+        "--point", type=_point, action="append", metavar="X,Y:X2,Y2",
+        help=f"a handle: the input position X,Y lands at X2,Y2 of the output ({where}); "
+        "_ for a target coordinate leaves that axis free; repeatable",
+    )
+    parser.set_defaults(relative_points=relative_points)
     method.add_argument("--protect", metavar="MASK",
                         help="image whose non-zero pixels mark regions to keep undistorted "
                         "(any size; resized to the input)")
