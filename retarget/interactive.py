@@ -125,6 +125,21 @@ class Retargeter:
         self._solver_for(self._handles, self.size)
 
     @property
+    def nbytes(self) -> int:
+        """Approximate memory held, in bytes: the source, the prepared result's arrays,
+        the energy matrix and (an estimate) four times that for the factorisation."""
+        result = self.result
+        arrays = (self._source, result.image, result.importance, result.mesh.vertices,
+                  result.mesh.faces, result.deformed, result.weights)
+        matrix = self._matrix.data.nbytes + self._matrix.indices.nbytes
+        return int(sum(a.nbytes for a in arrays) + 5 * matrix)
+
+    @property
+    def handles(self) -> Handles | None:
+        """The current handles, in area coordinates (None when there are none)."""
+        return self._handles
+
+    @property
     def mesh(self):
         """The source mesh, in area coordinates (as ``RetargetResult.mesh``)."""
         return self.result.mesh

@@ -28,7 +28,7 @@ from . import jobs
 from .errors import install_error_handlers
 from .metrics import Metrics
 from .middleware import BodyLimitMiddleware, RequestMetricsMiddleware
-from .routes import health, importance, metrics, page, retarget
+from .routes import health, importance, metrics, page, preview, retarget
 from .routes.common import ServiceState
 from .schemas import Health, Problem, RetargetJSON
 from .settings import Settings, get_settings
@@ -88,7 +88,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     application.state.service = state
     install_error_handlers(application)
-    routers = [module.router for module in (retarget, importance, health, metrics, page)]
+    routers = [module.router
+               for module in (retarget, preview, importance, health, metrics, page)]
     for router in routers:
         application.include_router(router)
     application.mount("/static", StaticFiles(directory=page.static_dir(settings.static_dir),

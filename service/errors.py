@@ -11,6 +11,7 @@ slug                    status  cause
 malformed-request       400     the body is not a readable multipart form
 not-found               404     no such route
 method-not-allowed      405     the route exists, not with this method
+image-not-held          409     a preview names an image its worker does not hold: send it
 payload-too-large       413     the body passed ``RETARGET_MAX_BODY_BYTES``
 unsupported-media-type  415     an upload is not JPEG, PNG, WebP, TIFF or BMP
 invalid-parameter       422     a form field is missing or invalid (the library's message)

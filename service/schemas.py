@@ -53,6 +53,14 @@ CROP_DESCRIPTION = (
     "0 to 0.5."
 )
 
+POINTS_DESCRIPTION = (
+    "Handles as JSON: a list of [[x, y], [x2, y2]] pairs, the input pixel position (x, y) "
+    "landing at (x2, y2) of the output (pixel (row r, column c) is at (c, r)); null for "
+    "x2 or y2 leaves that axis free. At most 64, no two in one mesh cell; with handles, "
+    "crop=auto does not crop."
+)
+POINTS_EXAMPLE = "[[[120, 80], [90, 80]], [[300, 40], [null, 40]]]"
+
 
 class Boundary(StrEnum):
     """Boundary constraint: vertices slide along the target's sides, or are stretched."""

@@ -22,6 +22,8 @@ Variable                           Default      Meaning
                                                 ``input`` (the upload's format; png for tiff
                                                 and bmp), ``png``, ``jpeg`` or ``webp``.
 ``RETARGET_DEFAULT_QUALITY``       90           JPEG / WebP quality when the request names none.
+``RETARGET_PREVIEW_CACHE_BYTES``   536870912    Memory for prepared preview problems per worker
+                                                (512 MiB; least recently used dropped first).
 ``RETARGET_LOG_LEVEL``             info         uvicorn log level for ``retarget serve``.
 ``RETARGET_STATIC_DIR``            (package)    Directory of the page's files (index.html,
                                                 app.js, style.css); by default
@@ -73,6 +75,9 @@ class Settings(BaseSettings):
         "input", description="Output format when the request names none."
     )
     default_quality: int = Field(90, ge=1, le=100, description="Default JPEG / WebP quality.")
+    preview_cache_bytes: int = Field(
+        512 * 1024 * 1024, ge=1, description="Bytes of prepared preview problems per worker."
+    )
     log_level: Literal["critical", "error", "warning", "info", "debug", "trace"] = Field(
         "info", description="uvicorn log level."
     )

@@ -55,5 +55,5 @@ def test_openapi_conformance(live_server: LiveServer, tmp_path: Path) -> None:
                          cwd=tmp_path)
     output = run.stdout + run.stderr
     assert run.returncode == 0, output
-    assert "5 selected / 5 total" in output, output  # every operation was tested
+    assert "6 selected / 6 total" in output, output  # every operation was tested
     assert "passed" in output and "failed" not in output.lower(), output

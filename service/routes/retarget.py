@@ -11,12 +11,15 @@ from retarget.crop import check_crop
 from retarget.pipeline import MAX_SIDE, parse_aspect
 
 from ..jobs import RetargetJob, run_retarget
+from ..preview import parse_points
 from ..schemas import (
     CROP_DESCRIPTION,
     DEFAULT_COORDINATES,
     DEFAULT_MESH,
     IMAGE_MEDIA_TYPES,
     IMPORTANCE_DESCRIPTION,
+    POINTS_DESCRIPTION,
+    POINTS_EXAMPLE,
     Boundary,
     Coordinates,
     ImportanceMode,
@@ -95,6 +98,8 @@ async def retarget_image(
     importance: Annotated[str, Form(max_length=200,
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
     crop: Annotated[str, Form(max_length=16, description=CROP_DESCRIPTION)] = "auto",
+    points: Annotated[str | None, Form(max_length=10_000, description=POINTS_DESCRIPTION,
+                                       examples=[POINTS_EXAMPLE])] = None,
     importance_mode: Annotated[ImportanceMode, Form(
         description="Combine a user map / mask with the automatic map, or use it alone.")] = (
         ImportanceMode.add),
@@ -116,6 +121,9 @@ async def retarget_image(
     }
     if cell is not None:
         options["cell"] = cell
+    handles = parse_points(points)
+    if handles is not None:
+        options["points"] = handles
     options.update(_target(aspect, width, height))
     as_json = wants_json(request.headers.get("accept"))
     job = RetargetJob(
