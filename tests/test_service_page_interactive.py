@@ -1,0 +1,169 @@
+"""The page's interactive editor in headless Chromium (Playwright), against the live server.
+
+Fixtures as in tests/test_service_page.py (Debian's chromium; skipped without it). The
+scripted drag prints the updates per second, the preview latencies and the cache hit
+rate the page measured.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import cv2
+import pytest
+from test_service_page import browser, chromium_path  # noqa: F401 - fixtures
+
+from retarget.imageio import encode_image
+
+if TYPE_CHECKING:
+    from conftest import LiveServer
+
+pytestmark = pytest.mark.slow
+
+SETTLED = ("() => { const s = window.__editor; return s.inFlight === 0 && !s.pending"
+           " && s.shownSeq === s.seq && s.last !== null; }")
+
+
+def settle(page: Any, timeout: float = 60_000) -> dict:
+    page.wait_for_function(SETTLED, timeout=timeout)
+    return page.evaluate("() => { const s = window.__editor; return {last: s.last,"
+                         " handles: s.handles, stats: s.stats, seq: s.seq}; }")
+
+
+def canvas_point(page: Any, selector: str, x: float, y: float, width: float
+                 ) -> tuple[float, float]:
+    """Viewport coordinates of the canvas pixel (x, y) of a canvas ``width`` pixels wide
+    (scrolled into view first)."""
+    page.locator(selector).scroll_into_view_if_needed()
+    box = page.locator(selector).bounding_box()
+    scale = box["width"] / width
+    return box["x"] + x * scale, box["y"] + y * scale
+
+
+@pytest.fixture
+def photo_file(tmp_path: Path) -> Path:
+    """A 1 MP photo (astronaut upscaled to 1024 x 1024), the issue's size."""
+    from skimage import data
+
+    path = tmp_path / "astronaut.png"
+    photo = cv2.resize(data.astronaut(), (1024, 1024), interpolation=cv2.INTER_CUBIC)
+    path.write_bytes(encode_image(photo, "png"))
+    return path
+
+
+def test_editor_handle_drag_brush_slider(browser: Any, live_server: LiveServer,  # noqa: F811
+                                         photo_file: Path) -> None:
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        page.set_input_files("#file", str(photo_file))
+        tic = time.perf_counter()
+        page.click("#edit-start")
+        first = settle(page, timeout=90_000)
+        prepare_seconds = time.perf_counter() - tic
+        width, height = first["last"]["width"], first["last"]["height"]
+        assert height == 1024 and width == round(1024 * 0.75)
+
+        # Click on the input (shown at 512 px for 1024) adds a handle at source (600, 400).
+        x, y = canvas_point(page, "#edit-input", 300.25, 200.25, 512)
+        page.mouse.click(x, y)
+        added = settle(page)
+        assert len(added["handles"]) == 1
+        source = added["handles"][0]["src"]
+        assert source == [pytest.approx(600.0, abs=0.6), pytest.approx(400.0, abs=0.6)]
+        before_drag = added["last"]["image_base64"]
+
+        # Drag its target on the output by (-120, +60) output pixels, in 30 moves.
+        preview_width = added["last"]["preview_width"]
+        scale = preview_width / width
+        start = added["handles"][0]["dst"]
+        begin = canvas_point(page, "#edit-output", (start[0] + 0.5) * scale,
+                             (start[1] + 0.5) * scale, preview_width)
+        goal = [start[0] - 120, start[1] + 60]
+        end = canvas_point(page, "#edit-output", (goal[0] + 0.5) * scale,
+                           (goal[1] + 0.5) * scale, preview_width)
+        shown_before = added["stats"]["shown"]
+        hits_before = added["stats"].get("hit", 0)
+        tic = time.perf_counter()
+        page.mouse.move(*begin)
+        page.mouse.down()
+        page.mouse.move(*end, steps=30)
+        page.mouse.up()
+        dragged = settle(page)
+        drag_seconds = time.perf_counter() - tic
+        target = dragged["handles"][0]["dst"]
+        assert target == [pytest.approx(goal[0], abs=1.5 / scale),
+                          pytest.approx(goal[1], abs=1.5 / scale)]
+        # The handle's pixel is where it was dropped, read back from the JSON answer.
+        assert dragged["last"]["handles"][0] == [pytest.approx(target[0], abs=1e-3),
+                                                 pytest.approx(target[1], abs=1e-3)]
+        assert dragged["last"]["image_base64"] != before_drag
+        stats = dragged["stats"]
+        updates = stats["shown"] - shown_before
+        hits = stats.get("hit", 0) - hits_before
+        assert updates >= 2 and stats["errors"] == 0
+        latencies = stats["latencies"][-updates:]
+
+        # Keyboard: the arrow keys move the selected handle on the output.
+        page.focus("#edit-output")
+        page.keyboard.press("ArrowRight")
+        moved = settle(page)
+        assert moved["handles"][0]["dst"][0] == pytest.approx(target[0] + 1)
+        assert moved["last"]["handles"][0][0] == pytest.approx(target[0] + 1, abs=1e-3)
+
+        # The slider changes the size; the handle's target follows the output's width.
+        page.evaluate("() => { const s = document.getElementById('edit-aspect');"
+                      " s.value = '0.6'; s.dispatchEvent(new Event('input')); }")
+        resized = settle(page)
+        assert (resized["last"]["width"], resized["last"]["height"]) == (614, 1024)
+
+        # A protect stroke across the face changes the importance: a new preparation.
+        page.check("input[name=tool][value=protect]")
+        a = canvas_point(page, "#edit-input", 200, 100, 512)
+        b = canvas_point(page, "#edit-input", 330, 160, 512)
+        page.mouse.move(*a)
+        page.mouse.down()
+        page.mouse.move(*b, steps=8)
+        page.mouse.up()
+        brushed = settle(page, timeout=90_000)
+        assert brushed["stats"].get("prepared", 0) > resized["stats"].get("prepared", 0)
+        assert brushed["last"]["cache"] in ("prepared", "hit")
+        assert brushed["last"]["image_base64"] != resized["last"]["image_base64"]
+
+        # A remove stroke (importance to zero, replace mode) changes it again.
+        page.check("input[name=tool][value=remove]")
+        c = canvas_point(page, "#edit-input", 40, 400, 512)
+        d = canvas_point(page, "#edit-input", 120, 480, 512)
+        page.mouse.move(*c)
+        page.mouse.down()
+        page.mouse.move(*d, steps=8)
+        page.mouse.up()
+        removed = settle(page, timeout=90_000)
+        assert removed["last"]["image_base64"] != brushed["last"]["image_base64"]
+
+        # Download: the full-size render with the handles.
+        with page.expect_download(timeout=90_000) as download:
+            page.click("#edit-download")
+        assert download.value.suggested_filename == "retargeted-614x1024.png"
+        final_seconds = page.evaluate("window.__editor.finalSeconds")
+
+        # Every control of the editor has a label.
+        unlabelled = page.evaluate(
+            "() => [...document.querySelectorAll('#editor input, #editor select,"
+            " #editor button, #editor canvas')].filter(el => !(el.labels && el.labels.length)"
+            " && !el.getAttribute('aria-label') && !el.textContent.trim()).map(el => el.id)")
+        assert unlabelled == []
+        print(f"\n1 MP drag: {updates} previews shown in {drag_seconds:.2f} s = "
+              f"{updates / drag_seconds:.1f} updates/s ({stats['dropped']} stale dropped); "
+              f"preview latency median {statistics.median(latencies):.0f} ms, "
+              f"max {max(latencies):.0f} ms; cache hit rate in the drag "
+              f"{hits / max(1, updates):.2f}; first preview (upload + prepare) "
+              f"{prepare_seconds:.2f} s; final full-size render {final_seconds:.2f} s")
+    finally:
+        page.close()
+    assert not errors, errors
