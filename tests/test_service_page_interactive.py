@@ -108,6 +108,7 @@ def test_editor_handle_drag_brush_slider(browser: Any, live_server: LiveServer, 
         hits = stats.get("hit", 0) - hits_before
         assert updates >= 2 and stats["errors"] == 0
         latencies = stats["latencies"][-updates:]
+        print("\nserver timings of the last preview (ms):", dragged["last"]["timings"])
 
         # Keyboard: the arrow keys move the selected handle on the output.
         page.focus("#edit-output")
