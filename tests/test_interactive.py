@@ -61,9 +61,12 @@ def test_points_are_met_exactly_on_both_axes_and_on_one(photo):
 
 
 @pytest.mark.parametrize("change", ["targets", "sources", "size"])
-def test_update_equals_a_fresh_retarget(photo, change):
+@pytest.mark.parametrize(("boundary", "mesh"), [("sliding", "hexagon"), ("fixed", "hexagon"),
+                                                ("sliding", "square")])
+def test_update_equals_a_fresh_retarget(photo, change, boundary, mesh):
     first = [((64, 64), (70, 60)), ((100, 30), (None, 20))]
-    editor = Retargeter(photo, size=SIZE, points=first, **OPTIONS)
+    options = {**OPTIONS, "boundary": boundary, "mesh": mesh}
+    editor = Retargeter(photo, size=SIZE, points=first, **options)
     assert editor.result.diagnostics["stiffening_rounds"] == 0
     size = SIZE
     if change == "targets":
@@ -74,7 +77,7 @@ def test_update_equals_a_fresh_retarget(photo, change):
         points, size = [((64, 64), (60, 64))], (90, 128)
     updated = editor.update(points, size=size)
     assert updated.diagnostics["refactored"] == (change != "targets")
-    fresh = retarget(photo, size=size, points=points, crop="none", **OPTIONS)
+    fresh = retarget(photo, size=size, points=points, crop="none", **options)
     assert fresh.diagnostics["stiffening_rounds"] == 0
     np.testing.assert_allclose(updated.deformed, fresh.deformed, rtol=0, atol=1e-9)
     assert updated.image.shape == fresh.image.shape
