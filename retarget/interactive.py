@@ -28,8 +28,9 @@ import dataclasses
 import time
 from typing import Any
 
+import cv2
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from retarget.constraints import (
     Constraints,
@@ -56,6 +57,8 @@ __all__ = ["Retargeter"]
 
 #: Smallest preview side in pixels.
 MIN_PREVIEW = 16
+#: Previews at less than this scale render from a source shrunk to their scale.
+PREVIEW_SHRINK = 0.75
 
 
 class Retargeter:
@@ -122,6 +125,7 @@ class Retargeter:
         self._frame: Constraints | None = None
         self._solver: ConformalSolver | None = None
         self._layout: tuple | None = None
+        self._shrunk: tuple[tuple[int, int], NDArray] | None = None
         self._solver_for(self._handles, self.size)
 
     @property
@@ -212,8 +216,10 @@ class Retargeter:
         sx, sy = shown[0] / out_width, shown[1] / out_height
         half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
         mesh = self.result.mesh
+        source, (fx, fy) = self._source_for(scale)
         rendered = render(
-            self._source, dataclasses.replace(mesh, vertices=mesh.vertices - half),
+            source, dataclasses.replace(
+                mesh, vertices=fx * mesh.vertices.real + 1j * fy * mesh.vertices.imag - half),
             sx * deformed.real + 1j * sy * deformed.imag - half, (shown[1], shown[0]),
             self._coordinates, **self._render_options,
         )
@@ -238,6 +244,22 @@ class Retargeter:
         )
 
     # ---------------------------------------------------------------------- internals
+
+    def _source_for(self, scale: float) -> tuple[NDArray, tuple[float, float]]:
+        """The source to render a preview at ``scale`` from, and its scale per axis.
+
+        Below :data:`PREVIEW_SHRINK` the source is shrunk by area averaging to the
+        preview's scale (kept for the next update at that scale): sampling the full image
+        at a coarse step would alias, and the smaller image renders faster (a 512 px
+        preview of a 1 MP photo: 27 -> 22 ms in one measurement).
+        """
+        if scale >= PREVIEW_SHRINK:
+            return self._source, (1.0, 1.0)
+        rows, cols = self._source.shape[:2]
+        size = (max(2, round(cols * scale)), max(2, round(rows * scale)))
+        if self._shrunk is None or self._shrunk[0] != size:
+            self._shrunk = (size, cv2.resize(self._source, size, interpolation=cv2.INTER_AREA))
+        return self._shrunk[1], (size[0] / cols, size[1] / rows)
 
     def _solver_for(
         self, handles: Handles | None, out_size: tuple[int, int]

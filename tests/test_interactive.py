@@ -1,10 +1,11 @@
 """Handles (``points``) of retarget() and the prepared problem of Retargeter."""
 
+import cv2
 import numpy as np
 import pytest
 from skimage import data
 
-from retarget import Retargeter
+from retarget import Retargeter, interactive
 from retarget.constraints import point_constraints
 from retarget.pipeline import MAX_POINTS, retarget
 
@@ -90,6 +91,28 @@ def test_preview_renders_smaller_and_solves_at_full_size(photo):
     assert preview.image.shape[:2] == (32, 25)
     assert image_of(preview, (64, 64)) == pytest.approx(50 + 64j, abs=1e-9)
     assert editor.update(preview=None).image.shape[:2] == (128, 100)
+
+
+def test_preview_from_a_shrunk_source_is_closer_to_the_full_render(photo, monkeypatch):
+    """The reference is the full-size render shrunk by area averaging. Sampling the full
+    source at the preview's coarse step aliases (measured mean deviation 9.9 grey levels;
+    a 1 px shift of the shrunk path gives 27); the shrunk source gave 4.2."""
+    points = [((64, 64), (50, 64))]
+
+    def deviation() -> tuple[float, float]:
+        editor = Retargeter(photo, size=SIZE, **OPTIONS)
+        full = editor.update(points).image
+        small = editor.update(points, preview=50).image
+        assert small.shape[:2] == (50, 39)
+        shrunk = cv2.resize(full, (39, 50), interpolation=cv2.INTER_AREA).astype(float)
+        shifted = np.abs(small[:, 1:] - shrunk[:, :-1]).mean()
+        return float(np.abs(small - shrunk).mean()), float(shifted)
+
+    shrunk_source, shifted = deviation()
+    monkeypatch.setattr(interactive, "PREVIEW_SHRINK", 0.0)  # always the full source
+    full_source, _ = deviation()
+    assert shrunk_source < 0.6 * full_source
+    assert shrunk_source < 0.3 * shifted
 
 
 def test_no_points_is_the_plain_retarget(photo):
