@@ -43,6 +43,16 @@ def canvas_point(page: Any, selector: str, x: float, y: float, width: float
     return box["x"] + x * scale, box["y"] + y * scale
 
 
+def stroke(page: Any, tool: str, start: tuple[float, float], end: tuple[float, float]
+           ) -> None:
+    """Paint with ``tool`` from ``start`` to ``end`` (pixels of the 512 px input canvas)."""
+    page.check(f"input[name=tool][value={tool}]")
+    page.mouse.move(*canvas_point(page, "#edit-input", *start, 512))
+    page.mouse.down()
+    page.mouse.move(*canvas_point(page, "#edit-input", *end, 512), steps=8)
+    page.mouse.up()
+
+
 @pytest.fixture
 def photo_file(tmp_path: Path) -> Path:
     """A 1 MP photo (astronaut upscaled to 1024 x 1024), the issue's size."""
@@ -124,26 +134,14 @@ def test_editor_handle_drag_brush_slider(browser: Any, live_server: LiveServer, 
         assert (resized["last"]["width"], resized["last"]["height"]) == (614, 1024)
 
         # A protect stroke across the face changes the importance: a new preparation.
-        page.check("input[name=tool][value=protect]")
-        a = canvas_point(page, "#edit-input", 200, 100, 512)
-        b = canvas_point(page, "#edit-input", 330, 160, 512)
-        page.mouse.move(*a)
-        page.mouse.down()
-        page.mouse.move(*b, steps=8)
-        page.mouse.up()
+        stroke(page, "protect", (200, 100), (330, 160))
         brushed = settle(page, timeout=90_000)
         assert brushed["stats"].get("prepared", 0) > resized["stats"].get("prepared", 0)
         assert brushed["last"]["cache"] in ("prepared", "hit")
         assert brushed["last"]["image_base64"] != resized["last"]["image_base64"]
 
         # A remove stroke (importance to zero, replace mode) changes it again.
-        page.check("input[name=tool][value=remove]")
-        c = canvas_point(page, "#edit-input", 40, 400, 512)
-        d = canvas_point(page, "#edit-input", 120, 480, 512)
-        page.mouse.move(*c)
-        page.mouse.down()
-        page.mouse.move(*d, steps=8)
-        page.mouse.up()
+        stroke(page, "remove", (40, 400), (120, 480))
         removed = settle(page, timeout=90_000)
         assert removed["last"]["image_base64"] != brushed["last"]["image_base64"]
 
