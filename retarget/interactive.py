@@ -139,6 +139,11 @@ class Retargeter:
         return int(sum(a.nbytes for a in arrays) + 5 * matrix)
 
     @property
+    def coordinates(self) -> str:
+        """The barycentric family of the energy and of the handles' rows."""
+        return self._coordinates
+
+    @property
     def handles(self) -> Handles | None:
         """The current handles, in area coordinates (None when there are none)."""
         return self._handles

@@ -234,7 +234,8 @@ def run_preview(job: PreviewJob) -> JobResult:
     width, height = editor.size
     landed: list[list[float]] = []
     if handles is not None:
-        rows = point_constraints(editor.mesh, handles.sources, np.zeros(len(handles)))
+        rows = point_constraints(editor.mesh, handles.sources, np.zeros(len(handles)),
+                                 editor.coordinates)
         landed = _points(rows.operator @ result.deformed - (0.5 + 0.5j))
     half = 0.5 + 0.5j
     payload = {

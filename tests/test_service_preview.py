@@ -86,6 +86,9 @@ def test_preview_miss_then_prepare_then_hit(client, png):
     # Other preparation options are another problem: prepared from the kept bytes.
     other = preview(client, digest, points, importance="edges").json()
     assert other["cache"] == "prepared" and other["resent"]
+    # The handles are read back through the family of the energy.
+    wachspress = preview(client, digest, points, coordinates="wachspress").json()
+    assert wachspress["handles"] == [pytest.approx([50.0, 60.0], abs=1e-3)]
 
 
 def test_preview_without_digest_hashes_the_upload_and_checks_a_given_one(client, png):
