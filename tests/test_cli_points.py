@@ -88,3 +88,23 @@ def test_points_outside_exit_1_and_batch_finishes_the_others(tmp_path: Path, cap
     assert records["big.png"]["status"] == "ok"
     assert records["tiny.png"]["status"] == records["mark.png"]["status"] == "failed"
     assert "one mesh face" in records["tiny.png"]["error"]
+
+
+def test_points_through_the_service_match_local(tmp_path: Path, live_server):
+    """``--server`` sends the handles as the points field; batch's relative ones are made
+    pixels from each image's header first."""
+    folder = tmp_path / "in"
+    folder.mkdir()
+    write_image(folder / "mark.png", marked_scene(40, 30))
+    args = ["--size", "80x96", "--importance", "none", "--point", "40,30:35,30"]
+    local, remote = tmp_path / "local.png", tmp_path / "remote.png"
+    assert main(["run", str(folder / "mark.png"), "-o", str(local), *args]) == 0
+    assert main(["run", str(folder / "mark.png"), "-o", str(remote), *args,
+                 "--server", live_server.url]) == 0
+    assert (read_image(local).image == read_image(remote).image).all()
+    out = tmp_path / "out"
+    fraction = f"{40.5 / 128!r},{30.5 / 96!r}:{35.5 / 80!r},{30.5 / 96!r}"
+    assert main(["batch", str(folder), "--out-dir", str(out), "--size", "80x96",
+                 "--importance", "none", "--point", fraction, "--quiet",
+                 "--server", live_server.url]) == 0
+    assert abs(mark_centre(read_image(out / "mark.png").image) - (35 + 30j)) < 0.5
