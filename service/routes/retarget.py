@@ -12,6 +12,7 @@ from retarget.lines import check_lines_mode
 from retarget.pipeline import MAX_SIDE, parse_aspect
 
 from ..jobs import RetargetJob, run_retarget
+from ..preview import parse_points
 from ..schemas import (
     CROP_DESCRIPTION,
     DEFAULT_COORDINATES,
@@ -19,6 +20,8 @@ from ..schemas import (
     IMAGE_MEDIA_TYPES,
     IMPORTANCE_DESCRIPTION,
     LINES_DESCRIPTION,
+    POINTS_DESCRIPTION,
+    POINTS_EXAMPLE,
     Boundary,
     Coordinates,
     ImportanceMode,
@@ -98,6 +101,8 @@ async def retarget_image(
                                     description=IMPORTANCE_DESCRIPTION)] = "auto",
     crop: Annotated[str, Form(max_length=16, description=CROP_DESCRIPTION)] = "auto",
     lines: Annotated[str, Form(max_length=16, description=LINES_DESCRIPTION)] = "none",
+    points: Annotated[str | None, Form(max_length=10_000, description=POINTS_DESCRIPTION,
+                                       examples=[POINTS_EXAMPLE])] = None,
     importance_mode: Annotated[ImportanceMode, Form(
         description="Combine a user map / mask with the automatic map, or use it alone.")] = (
         ImportanceMode.add),
@@ -120,6 +125,9 @@ async def retarget_image(
     }
     if cell is not None:
         options["cell"] = cell
+    handles = parse_points(points)
+    if handles is not None:
+        options["points"] = handles
     options.update(_target(aspect, width, height))
     as_json = wants_json(request.headers.get("accept"))
     job = RetargetJob(
