@@ -27,7 +27,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
@@ -144,8 +143,10 @@ class RetargetResult:
     timings : dict
         Seconds per stage: ``importance``, ``mesh`` (the mesh, its boundary constraints
         and the face weights), ``solve`` (with ``lines="auto"``, including ``lines``: the
-        segments' detection and bending term), ``render``, ``total``. Unless ``threads=1`` the
-        mesh is built while the importance is computed, so ``total`` is less than the sum.
+        segments' detection and bending term; and the crop candidates tried and not
+        kept), ``crop`` (when cropped: the candidates, the window's own stages being the
+        others), ``render``, ``total``. Unless ``threads=1`` the mesh is built while the
+        importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
         ``not_converged``, ``mean_iterations``, ``max_iterations``, ``stiffening_rounds``,
@@ -406,11 +407,13 @@ def retarget(
                        accuracy=accuracy, threads=threads, lines=lines,
                        line_min_length=line_min_length, line_weight=line_weight)
         cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
-                           (out_width, out_height), importance_map, protect_mask, options)
+                           (out_width, out_height), options)
+        seconds = time.perf_counter() - tic
         if cropped is not None:
-            cropped.timings["crop"] = time.perf_counter() - tic
+            cropped.timings["crop"] = seconds
             cropped.timings["total"] = time.perf_counter() - started
             return cropped
+        timings["solve"] += seconds  # the crop candidates tried and not kept
 
     tic = time.perf_counter()
     half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
@@ -575,8 +578,6 @@ def _cropped(
     layers,
     pixel_faces: NDArray[np.intp],
     out_size: tuple[int, int],
-    importance_map: ArrayLike | None,
-    protect_mask: ArrayLike | None,
     options: dict[str, Any],
 ) -> RetargetResult | None:
     """The best crop-and-warp result if it scores better than the warp alone (``grid``,
@@ -608,11 +609,14 @@ def _cropped(
         start = round(window[0] * length / map_length)
         stop = min(length, start + round((1 - cut) * length))
         part = (slice(None), slice(start, stop)) if axis == 0 else (slice(start, stop),)
+        # The window's part of the same importance map and protection: the cues are not
+        # computed again, and every candidate is scored on the map the warp alone had.
+        map_part = _map_window(importance.shape, part, (rows, cols))
         result = retarget(
             source[part], size=out_size, crop="none",
-            importance_map=_window_of(importance_map, (rows, cols), part, cv2.INTER_LINEAR),
-            protect_mask=_window_of(protect_mask, (rows, cols), part, cv2.INTER_NEAREST),
-            **options,
+            importance_map=importance[map_part],
+            protect_mask=layers.protected[map_part] if layers.protected.any() else None,
+            **{**options, "importance": "none", "importance_mode": "replace"},
         )
         score = (warp_score(result.mesh, result.deformed, mean_importance_per_face(
             result.mesh, result.importance), scale) + LOST_WEIGHT * window[1]
@@ -636,18 +640,16 @@ def _cropped(
     )
 
 
-def _window_of(values: ArrayLike | None, shape: tuple[int, int], part: tuple,
-               interpolation: int) -> NDArray | None:
-    """A user map of any size, resized to the image and cut to the window."""
-    if values is None:
-        return None
-    array = np.asarray(values)
-    if array.dtype == bool:
-        array = array.astype(np.uint8)
-    if array.ndim not in (2, 3) or array.size == 0:
-        return array  # left to the validation of the call it goes to
-    resized = cv2.resize(array, (shape[1], shape[0]), interpolation=interpolation)
-    return resized[part]
+def _map_window(map_shape: tuple[int, int], part: tuple, image_shape: tuple[int, int]
+                ) -> tuple[slice, ...]:
+    """The slice of a map of ``map_shape`` covering the image window ``part``."""
+    window = []
+    for axis, piece in enumerate((*part, slice(None))[:2]):
+        scale = map_shape[axis] / image_shape[axis]
+        start = 0 if piece.start is None else round(piece.start * scale)
+        stop = map_shape[axis] if piece.stop is None else round(piece.stop * scale)
+        window.append(slice(start, max(start + 1, stop)))
+    return tuple(window)
 
 
 def _near_any(
