@@ -17,6 +17,7 @@ import struct
 import subprocess
 import sys
 import time
+import types
 import urllib.error
 import urllib.request
 import zlib
@@ -209,3 +210,16 @@ def timeout_server(server_logs: Path) -> Iterator[LiveServer]:
     })
     yield server
     stop_server(server)
+
+
+def bench_module(name: str) -> types.ModuleType:
+    """A script of ``bench/`` imported as a module: its scenes and measures serve tests too
+    (``bench/objects.py``)."""
+    import importlib.util
+
+    path = ROOT / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module

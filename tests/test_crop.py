@@ -1,13 +1,11 @@
-"""Crop and warp together (retarget.crop): the window choice, the linearity it relies on,
+"""Crop and warp together (retarget.crop): the window choice, its score,
 and the crop parameter at the library's boundary."""
 
-import importlib.util
-import pathlib
-import sys
 import warnings
 
 import numpy as np
 import pytest
+from conftest import bench_module
 
 from retarget import retarget
 from retarget.crop import (
@@ -20,11 +18,7 @@ from retarget.crop import (
 )
 from retarget.mesh import regular_mesh
 
-_BENCH = pathlib.Path(__file__).resolve().parents[1] / "bench" / "objects.py"
-_spec = importlib.util.spec_from_file_location("bench_objects", _BENCH)
-objects = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = objects
-_spec.loader.exec_module(objects)
+objects = bench_module("objects")
 
 
 def test_source_window_never_cuts_through_an_object():

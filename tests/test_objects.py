@@ -1,15 +1,13 @@
 """The salient-object cue: the barrier-distance kernel as a theorem, the cue on generated
 scenes over real textures (``bench/objects.py``), thin parts kept stiff, the squeeze floor."""
 
-import importlib.util
 import itertools
-import pathlib
-import sys
 import warnings
 
 import cv2
 import numpy as np
 import pytest
+from conftest import bench_module
 from skimage import data
 
 from retarget import _saliency, retarget
@@ -23,11 +21,7 @@ from retarget.importance import (
 )
 from retarget.mesh import regular_mesh
 
-_BENCH = pathlib.Path(__file__).resolve().parents[1] / "bench" / "objects.py"
-_spec = importlib.util.spec_from_file_location("bench_objects", _BENCH)
-objects = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = objects  # dataclasses look their module up
-_spec.loader.exec_module(objects)
+objects = bench_module("objects")
 
 
 def exact_barrier(image: np.ndarray, seeds: np.ndarray) -> np.ndarray:

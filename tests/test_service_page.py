@@ -134,39 +134,50 @@ def test_favicon_is_served(browser: Any, live_server: LiveServer) -> None:
         page.close()
 
 
+#: Records the text fields of every form the page sends (the upload itself is a Blob).
+RECORD_FORMS = (
+    "window.__sent = []; const original = window.fetch;"
+    " window.fetch = (url, options) => {"
+    "   if (options && options.body instanceof FormData) window.__sent.push([url,"
+    "     Object.fromEntries([...options.body.entries()].filter("
+    "       ([, value]) => typeof value === 'string'))]);"
+    "   return original(url, options); };")
+
+
+def _retarget_with(browser: Any, live_server: LiveServer, upload: Path,
+                   choices: dict[str, str]) -> tuple[str, dict[str, str]]:
+    """Retarget ``upload`` on the page with the given selects; the output size shown and
+    the text fields the page sent to ``/retarget``."""
+    page = browser.new_page()
+    page.add_init_script(RECORD_FORMS)
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        page.set_input_files("#file", str(upload))
+        page.wait_for_function("document.getElementById('input').naturalWidth === 512")
+        for select, value in choices.items():
+            assert page.get_attribute(f"label:has({select})", "hidden") is None
+            page.select_option(select, value)
+        page.click("#go")
+        page.wait_for_function(
+            "() => { const img = document.getElementById('output');"
+            " return img.src.startsWith('blob:') && img.complete && img.naturalWidth > 0; }",
+            timeout=60_000)
+        return page.text_content("#output-size") or "", dict(page.evaluate("window.__sent"))[
+            "/retarget"]
+    finally:
+        page.close()
+
+
 def test_page_sends_the_crop_choice(browser: Any, live_server: LiveServer,
                                     astronaut: np.ndarray, tmp_path: Path) -> None:
     """The crop select reaches the service: a form that cuts nothing gets the warp alone,
     and the request carries the field (read back from the request the page sent)."""
     upload = tmp_path / "astronaut.png"
     upload.write_bytes(encode_image(astronaut, "png"))
-    page = browser.new_page()
-    # Record the text fields of every form the page sends (the upload itself is a Blob).
-    page.add_init_script(
-        "window.__sent = []; const original = window.fetch;"
-        " window.fetch = (url, options) => {"
-        "   if (options && options.body instanceof FormData) window.__sent.push([url,"
-        "     Object.fromEntries([...options.body.entries()].filter("
-        "       ([, value]) => typeof value === 'string'))]);"
-        "   return original(url, options); };")
-    try:
-        page.goto(live_server.url + "/", wait_until="load")
-        assert page.get_attribute("label:has(#crop)", "hidden") is None
-        page.set_input_files("#file", str(upload))
-        page.wait_for_function("document.getElementById('input').naturalWidth === 512")
-        page.select_option("#aspect", "9:16")
-        page.select_option("#crop", "none")
-        page.click("#go")
-        page.wait_for_function(
-            "() => { const img = document.getElementById('output');"
-            " return img.src.startsWith('blob:') && img.complete && img.naturalWidth > 0; }",
-            timeout=60_000)
-        assert page.text_content("#output-size") == "288 \u00d7 512"
-        sent = dict(page.evaluate("window.__sent"))
-        assert sent["/retarget"]["crop"] == "none"
-        assert sent["/retarget"]["aspect"] == "9:16"
-    finally:
-        page.close()
+    shown, sent = _retarget_with(browser, live_server, upload,
+                                 {"#aspect": "9:16", "#crop": "none"})
+    assert shown == "288 \u00d7 512"
+    assert sent["crop"] == "none" and sent["aspect"] == "9:16"
 
 
 def test_page_sends_the_lines_choice(browser: Any, live_server: LiveServer,
@@ -174,28 +185,7 @@ def test_page_sends_the_lines_choice(browser: Any, live_server: LiveServer,
     """The lines select reaches the service (read back from the request the page sent)."""
     upload = tmp_path / "astronaut.png"
     upload.write_bytes(encode_image(astronaut, "png"))
-    page = browser.new_page()
-    page.add_init_script(
-        "window.__sent = []; const original = window.fetch;"
-        " window.fetch = (url, options) => {"
-        "   if (options && options.body instanceof FormData) window.__sent.push([url,"
-        "     Object.fromEntries([...options.body.entries()].filter("
-        "       ([, value]) => typeof value === 'string'))]);"
-        "   return original(url, options); };")
-    try:
-        page.goto(live_server.url + "/", wait_until="load")
-        assert page.eval_on_selector("#lines", "select => select.value") == "none"
-        page.set_input_files("#file", str(upload))
-        page.wait_for_function("document.getElementById('input').naturalWidth === 512")
-        page.select_option("#aspect", "9:16")
-        page.select_option("#lines", "auto")
-        page.click("#go")
-        page.wait_for_function(
-            "() => { const img = document.getElementById('output');"
-            " return img.src.startsWith('blob:') && img.complete && img.naturalWidth > 0; }",
-            timeout=60_000)
-        assert page.text_content("#output-size") == "288 \u00d7 512"
-        sent = dict(page.evaluate("window.__sent"))
-        assert sent["/retarget"]["lines"] == "auto"
-    finally:
-        page.close()
+    shown, sent = _retarget_with(browser, live_server, upload,
+                                 {"#aspect": "9:16", "#lines": "auto"})
+    assert shown == "288 \u00d7 512"
+    assert sent["lines"] == "auto"
