@@ -5,17 +5,45 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, Request, UploadFile
+from fastapi import Depends, File, Form, Request, UploadFile
 
 from retarget.importance import parse_importance_method
+from retarget.pipeline import MAX_SIDE
 
 from ..jobs import JobResult
 from ..metrics import Metrics
+from ..schemas import (
+    IMPORTANCE_DESCRIPTION,
+    POINTS_DESCRIPTION,
+    POINTS_EXAMPLE,
+    Boundary,
+    Coordinates,
+    ImportanceMode,
+    MeshKind,
+)
 from ..settings import Settings
 from ..workers import WorkerPool
 
-__all__ = ["ServiceState", "StateDep", "importance_option", "read_upload", "record",
-           "result_headers", "service_state", "wants_json"]
+__all__ = ["BoundaryForm", "CellForm", "CoordinatesForm", "ImportanceForm",
+           "ImportanceMapUpload", "ImportanceModeForm", "MeshForm", "PointsForm",
+           "ProtectMaskUpload", "ServiceState", "StateDep", "importance_option",
+           "read_upload", "record", "result_headers", "service_state", "wants_json"]
+
+# The form fields several routes take, declared once (defaults stay in each route).
+MeshForm = Annotated[MeshKind, Form(description="Kind of cells.")]
+CoordinatesForm = Annotated[Coordinates, Form(description="Barycentric coordinates.")]
+CellForm = Annotated[float | None, Form(ge=2, le=MAX_SIDE,
+                                        description="Cell edge in input pixels.")]
+BoundaryForm = Annotated[Boundary, Form(description="Boundary constraint.")]
+ImportanceForm = Annotated[str, Form(max_length=200, description=IMPORTANCE_DESCRIPTION)]
+ImportanceModeForm = Annotated[ImportanceMode, Form(
+    description="Combine a user map / mask with the automatic map, or use it alone.")]
+ImportanceMapUpload = Annotated[UploadFile | None, File(
+    description="User importance image (gray; brighter = more important).")]
+ProtectMaskUpload = Annotated[UploadFile | None, File(
+    description="Mask image; non-zero pixels are protected.")]
+PointsForm = Annotated[str | None, Form(max_length=10_000, description=POINTS_DESCRIPTION,
+                                        examples=[POINTS_EXAMPLE])]
 
 #: Order of the stages in the timing headers.
 STAGE_ORDER = ("queue", "decode", "importance", "mesh", "solve", "render", "pipeline",

@@ -4,17 +4,26 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, UploadFile
+from fastapi import APIRouter, File, UploadFile
 from fastapi.responses import Response
 
 from ..jobs import ImportanceJob, run_importance
 from ..schemas import (
-    IMPORTANCE_DESCRIPTION,
     ImportanceMode,
     image_responses,
     problem_responses,
 )
-from .common import StateDep, importance_option, read_upload, record, result_headers
+from .common import (
+    ImportanceForm,
+    ImportanceMapUpload,
+    ImportanceModeForm,
+    ProtectMaskUpload,
+    StateDep,
+    importance_option,
+    read_upload,
+    record,
+    result_headers,
+)
 
 __all__ = ["router"]
 
@@ -38,15 +47,11 @@ router = APIRouter(tags=["retarget"])
 async def importance_image(
     state: StateDep,
     image: Annotated[UploadFile, File(description="The image to analyse.")],
-    importance: Annotated[str, Form(max_length=200,
-                                    description=IMPORTANCE_DESCRIPTION)] = "auto",
-    importance_mode: Annotated[ImportanceMode, Form(
-        description="Combine a user map / mask with the automatic map, or use it alone.")] = (
+    importance: ImportanceForm = "auto",
+    importance_mode: ImportanceModeForm = (
         ImportanceMode.add),
-    importance_map: Annotated[UploadFile | None, File(
-        description="User importance image (gray; brighter = more important).")] = None,
-    protect_mask: Annotated[UploadFile | None, File(
-        description="Mask image; non-zero pixels are protected.")] = None,
+    importance_map: ImportanceMapUpload = None,
+    protect_mask: ProtectMaskUpload = None,
 ) -> Response:
     """Compute one importance map in a worker."""
     settings = state.settings

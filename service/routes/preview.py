@@ -22,16 +22,26 @@ from ..preview import (
 from ..schemas import (
     DEFAULT_COORDINATES,
     DEFAULT_MESH,
-    IMPORTANCE_DESCRIPTION,
-    POINTS_DESCRIPTION,
-    POINTS_EXAMPLE,
     Boundary,
-    Coordinates,
     ImportanceMode,
-    MeshKind,
     problem_responses,
 )
-from .common import StateDep, importance_option, read_upload, record, result_headers
+from .common import (
+    BoundaryForm,
+    CellForm,
+    CoordinatesForm,
+    ImportanceForm,
+    ImportanceMapUpload,
+    ImportanceModeForm,
+    MeshForm,
+    PointsForm,
+    ProtectMaskUpload,
+    StateDep,
+    importance_option,
+    read_upload,
+    record,
+    result_headers,
+)
 from .retarget import _target
 
 __all__ = ["router"]
@@ -81,8 +91,7 @@ async def preview_image(
         min_length=DIGEST_LENGTH, max_length=DIGEST_LENGTH)] = None,
     image: Annotated[UploadFile | None, File(
         description="The image, on the first request or after a 409.")] = None,
-    points: Annotated[str | None, Form(max_length=10_000, description=POINTS_DESCRIPTION,
-                                       examples=[POINTS_EXAMPLE])] = None,
+    points: PointsForm = None,
     aspect: Annotated[str | None, Form(
         description="Target width:height (or give width and height).", max_length=64)] = None,
     width: Annotated[int | None, Form(ge=2, le=MAX_SIDE, description="Output width.")] = None,
@@ -90,21 +99,16 @@ async def preview_image(
                                        description="Output height.")] = None,
     preview: Annotated[int, Form(ge=16, le=4096, description=(
         "Longer side of the rendered preview, in pixels (the solve is at full size)."))] = 512,
-    mesh: Annotated[MeshKind, Form(description="Kind of cells.")] = DEFAULT_MESH,
-    coordinates: Annotated[Coordinates, Form(description="Barycentric coordinates.")] = (
+    mesh: MeshForm = DEFAULT_MESH,
+    coordinates: CoordinatesForm = (
         DEFAULT_COORDINATES),
-    cell: Annotated[float | None, Form(ge=2, le=MAX_SIDE,
-                                       description="Cell edge in input pixels.")] = None,
-    boundary: Annotated[Boundary, Form(description="Boundary constraint.")] = Boundary.sliding,
-    importance: Annotated[str, Form(max_length=200,
-                                    description=IMPORTANCE_DESCRIPTION)] = "auto",
-    importance_mode: Annotated[ImportanceMode, Form(
-        description="Combine a user map / mask with the automatic map, or use it alone.")] = (
+    cell: CellForm = None,
+    boundary: BoundaryForm = Boundary.sliding,
+    importance: ImportanceForm = "auto",
+    importance_mode: ImportanceModeForm = (
         ImportanceMode.add),
-    importance_map: Annotated[UploadFile | None, File(
-        description="User importance image (gray; brighter = more important).")] = None,
-    protect_mask: Annotated[UploadFile | None, File(
-        description="Mask image; non-zero pixels are protected.")] = None,
+    importance_map: ImportanceMapUpload = None,
+    protect_mask: ProtectMaskUpload = None,
     format: Annotated[Literal["jpeg", "png", "webp"], Form(
         description="Format of the preview image.")] = "jpeg",
     quality: Annotated[int, Form(ge=1, le=100, description="JPEG / WebP quality.")] = 80,
