@@ -46,6 +46,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from retarget.coordinates import signed_area
 from retarget.energy import face_distortion
 from retarget.mesh import Mesh
 
@@ -187,13 +188,9 @@ def warp_score(mesh: Mesh, deformed: NDArray[np.complex128],
         return 0.0
     w = weight[finite]
     mean_distortion = float(np.sum(w * (distortion[finite] - 1.0)) / w.sum())
-    area_ratio = np.abs(_signed_areas(deformed[mesh.faces[finite]])) / (
+    area_ratio = np.abs(signed_area(deformed[mesh.faces[finite]])) / (
         mesh.face_area * scale * scale)
     shrinking = float(np.sum(w * np.clip(1.0 - SHRINK_TOLERANCE - area_ratio, 0.0, 1.0))
                       / w.sum())
     return mean_distortion + SHRINK_WEIGHT * shrinking
 
-
-def _signed_areas(polygons: NDArray[np.complex128]) -> NDArray[np.float64]:
-    following = np.roll(polygons, -1, axis=1)
-    return 0.5 * np.imag(np.conj(polygons) * following).sum(axis=1)

@@ -324,21 +324,19 @@ def retarget(
     map_side = int(max(256, math.ceil(MAP_PIXELS_PER_CELL * max(rows, cols) / edge)))
     map_shape = working_shape(source.shape, map_side)
 
-    def border(grid: Mesh, width: float, height: float) -> Constraints:
-        """The boundary constraints onto a ``width`` x ``height`` target."""
-        if boundary == "sliding":
-            frame = sliding_border(grid, width, height, coordinates)
-        else:
-            frame = stretched_boundary(grid, width, height)
-        return frame if handles is None else combine_constraints(
-            frame, handle_constraints(grid, handles, coordinates))
-
     def geometry() -> tuple[Mesh, Constraints, NDArray[np.intp], float]:
         """The mesh, the boundary constraints and the face of every importance-map pixel:
         none of them depends on the importance values."""
         tic = time.perf_counter()
         grid = regular_mesh(mesh, float(cols), float(rows), edge)
-        constraints = border(grid, float(out_width), float(out_height))
+        if boundary == "sliding":
+            constraints = sliding_border(grid, float(out_width), float(out_height),
+                                         coordinates)
+        else:
+            constraints = stretched_boundary(grid, float(out_width), float(out_height))
+        if handles is not None:
+            constraints = combine_constraints(
+                constraints, handle_constraints(grid, handles, coordinates))
         pixel_faces = map_pixel_faces(grid, map_shape)
         return grid, constraints, pixel_faces, time.perf_counter() - tic
 
