@@ -48,8 +48,11 @@ Wachspress and Laplace maps of distorted faces have poles and spurious preimages
 by, on which lattice points were seen to converge, so they stay per pixel). Faces
 that are not convex or are far from an affine image of their source face
 (:data:`AFFINE_DEVIATION`; their maps can be far from injective, Newton's answer then
-depends on the start) take the per-pixel path. Otherwise, per face: (1) the spans of
-every row, as above (a convex face has at most one per row), marked covered at once; (2)
+depends on the start) take the per-pixel path. Otherwise, per face, on a lattice of
+step ``h``, the given step shrunk where the face is squeezed (:func:`_face_step`; at
+16:9 -> 1:1 and 4:3 -> 9:16 the full step left a third of the faces over the budget,
+inverted pixel by pixel, and the render took 1.3-1.5x its 4:3 -> 1:1 time): (1) the
+spans of every row, as above (a convex face has at most one per row), marked covered at once; (2)
 the inverse ``g`` and its exact derivatives ``dg/dx``,
 ``dg/dy`` (from the Jacobian) at the points ``(i h, j h)`` of the global lattice that
 are corners of a cell holding a covered pixel of the face; the face's own map is used
@@ -122,6 +125,9 @@ VERTEX_MARGIN = 0.0
 #: Faces farther than this from an affine image of the source (in deformed radii), or
 #: not convex, are rendered pixel by pixel by ``"fast"`` too.
 AFFINE_DEVIATION = 0.25
+#: Largest stretch of a face's inverse map (source pixels per output pixel) at which the
+#: lattice keeps the full step (:func:`_face_step`).
+STEP_STRETCH = 1.5
 
 #: Newton steps shorter than this (source pixels) are taken unverified by ``"fast"``. On
 #: the faces the lattice takes (convex, near affine) the source error after such a step
@@ -380,7 +386,8 @@ def render_faces(
         done = False
         if usable[f] != 0 and step >= 2 and family == 1:
             done = _render_face_lattice(
-                src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter, step, budget,
+                src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step), budget,
                 source_map, covered, stats[f],
             )
         if usable[f] != 0 and not done:
@@ -388,6 +395,54 @@ def render_faces(
                 src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter, source_map,
                 covered, stats[f],
             )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _face_step(sx, sy, tx, ty, step):
+    """The lattice step of one face: ``step`` shrunk where the face is squeezed.
+
+    The bilinear error of a cell grows as ``(h s)^3`` with ``s`` the largest stretch of
+    the inverse map (source pixels per output pixel); past :data:`STEP_STRETCH` the step
+    shrinks as ``1 / s`` so that the cells keep meeting the budget instead of being
+    inverted pixel by pixel. ``s`` is that of the least-squares affine fit of the face.
+    """
+    n = sx.shape[0]
+    scx = scy = tcx = tcy = 0.0
+    for j in range(n):
+        scx += sx[j]
+        scy += sy[j]
+        tcx += tx[j]
+        tcy += ty[j]
+    scx /= n
+    scy /= n
+    tcx /= n
+    tcy /= n
+    a = b = c = px = py = qx = qy = 0.0
+    for j in range(n):
+        u, v = sx[j] - scx, sy[j] - scy
+        a += u * u
+        b += u * v
+        c += v * v
+        px += u * (tx[j] - tcx)
+        py += u * (ty[j] - tcy)
+        qx += v * (tx[j] - tcx)
+        qy += v * (ty[j] - tcy)
+    det = a * c - b * b
+    if not det > 0:
+        return step
+    c11 = (c * px - b * qx) / det
+    c12 = (c * py - b * qy) / det
+    c21 = (a * qx - b * px) / det
+    c22 = (a * qy - b * py) / det
+    frob = c11 * c11 + c12 * c12 + c21 * c21 + c22 * c22
+    jac = abs(c11 * c22 - c12 * c21)
+    smallest2 = 0.5 * (frob - math.sqrt(max(frob * frob - 4.0 * jac * jac, 0.0)))
+    if not smallest2 > 0:
+        return 2
+    stretch = 1.0 / math.sqrt(smallest2)
+    if stretch <= STEP_STRETCH:
+        return step
+    return max(2, min(step, int(step * STEP_STRETCH / stretch)))
 
 
 # Rows of the deformed face's edge array (each edge from its lower to its upper endpoint).

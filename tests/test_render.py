@@ -404,3 +404,49 @@ def test_import_sets_a_passive_openmp_wait_unless_the_caller_chose(chosen, expec
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, check=True)
     assert out.stdout.strip() == expected
+
+
+def _hexagon(scale_x: float, scale_y: float) -> tuple[np.ndarray, np.ndarray]:
+    source = 10.0 * np.exp(2j * np.pi * np.arange(6) / 6) + 50 + 40j
+    deformed = (source.real - 50) * scale_x + 1j * (source.imag - 40) * scale_y + 30 + 30j
+    return source, deformed
+
+
+@pytest.mark.parametrize(
+    "scale_x, scale_y, expected",
+    [(1.0, 1.0, 5), (0.75, 1.0, 5), (2.0, 3.0, 5), (0.5, 1.0, 3), (1.0, 0.3, 2),
+     (0.05, 1.0, 2)],
+)
+def test_face_step_shrinks_with_the_squeeze(scale_x, scale_y, expected):
+    # The inverse map's largest stretch is 1 / min(scale); the step keeps 5 up to
+    # STEP_STRETCH = 1.5 and shrinks as 1 / stretch past it, never under 2.
+    source, deformed = _hexagon(scale_x, scale_y)
+    step = _raster._face_step(source.real, source.imag, deformed.real, deformed.imag, 5)
+    assert step == expected
+    # Rotating the face does not change the stretch.
+    turned = (deformed - 30 - 30j) * np.exp(0.7j) + 30 + 30j
+    assert _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5) == step
+
+
+def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
+    # The pipeline's own 3x horizontal squeeze (the 16:9 -> 9:16 kind of change): the
+    # squeezed faces' steps shrink, and the lattice keeps its accuracy there. Cells are
+    # interpolated up to the budget (REFINE_TOLERANCE source px), pixels inverted one by
+    # one come within the Newton tolerance: 99% of the pixels within the budget.
+    rows, cols = cat.shape[:2]
+    result = retarget(cat, size=(cols // 3, rows), crop="none", threads=1)
+    half = 0.5 + 0.5j
+    mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - half)
+    deformed = result.deformed - half
+    targets = deformed[mesh.faces]
+    steps = [_raster._face_step(s.real, s.imag, t.real, t.imag, 5)
+             for s, t in zip(mesh.vertices[mesh.faces], targets, strict=True)]
+    assert min(steps) == 2 and max(steps) == 5
+    shape = result.image.shape[:2]
+    exact = render(cat, mesh, deformed, shape, accuracy="exact")
+    fast = render(cat, mesh, deformed, shape)
+    assert fast.uncovered_pixels == exact.uncovered_pixels
+    assert fast.not_converged == exact.not_converged
+    deviation = np.hypot(*(fast.source_map - exact.source_map).transpose(2, 0, 1))
+    assert deviation.max() < 0.05
+    assert np.quantile(deviation, 0.99) < REFINE_TOLERANCE
