@@ -224,7 +224,12 @@ class ConformalSolver:
 
     @property
     def method(self) -> str:
-        """The factorisation in use: ``"ldl"`` (qdldl) or ``"lu"`` (SuperLU)."""
+        """The factorisation in use: ``"ldl"`` (qdldl) or ``"lu"`` (SuperLU).
+
+        With ``method="auto"`` a real problem starts with LDL^T and changes to SuperLU
+        for good when the refinement of an LDL^T solve stalls above the residual
+        tolerance (an ill-conditioned system, not a singular one: those fail the inertia
+        test and are reported as before)."""
         return self._core.method
 
     def refactor(self, matrix: ArrayLike | sp.spmatrix) -> None:
@@ -460,6 +465,7 @@ class _EliminatedKKT:
         self.row_count = rows.shape[0]
         real = not np.iscomplexobj(quadratic.dtype.type(0))
         self.method = "ldl" if real and method != "lu" else "lu"
+        self._may_fall_back = method == "auto"
         self._split(quadratic)
         if fixed.size:
             self.g_f = rows[:, self.free].tocsr()
@@ -476,10 +482,28 @@ class _EliminatedKKT:
                 )
             # Canonical (sorted, no duplicates): the pattern key and _kkt_matrix rely on it.
             self.g_f.sum_duplicates()
-        self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = (
-            _QuasiDefiniteLDL(self.q_ff, self.g_f) if self.method == "ldl"
-            else _SuperLUKKT(self.q_ff, self.g_f)
-        )
+        self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = None
+        if self.method == "ldl":
+            try:
+                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f)
+            except _InaccurateLDL as error:
+                self._fall_back_to_lu(error)
+        else:
+            self.factor = _SuperLUKKT(self.q_ff, self.g_f)
+
+    @property
+    def fell_back(self) -> bool:
+        """Whether method "auto" gave LDL^T up for SuperLU on an ill-conditioned system."""
+        return self._may_fall_back and self.method == "lu"
+
+    def _fall_back_to_lu(self, error: _InaccurateLDL) -> None:
+        """SuperLU from now on (method "auto" only): LDL^T refinement stalled above the
+        residual tolerance (seen on one stiffened photo system, 1.2e-8 against 1e-8)."""
+        if not self._may_fall_back:
+            raise error
+        self.method = "lu"
+        self.factor = None  # no stale factorisation if SuperLU finds the system singular
+        self.factor = _SuperLUKKT(self.q_ff, self.g_f)
 
     @property
     def _order(self) -> NDArray[np.intp] | None:
@@ -490,7 +514,10 @@ class _EliminatedKKT:
         """A new Q with the same fixed unknowns and rows; numeric only when possible."""
         self._split(quadratic)
         if self.method == "ldl":
-            self.factor.refactor(self.q_ff)
+            try:
+                self.factor.refactor(self.q_ff)
+            except _InaccurateLDL as error:
+                self._fall_back_to_lu(error)
         else:
             self.factor = None  # no stale factorisation after a failure
             self.factor = _SuperLUKKT(self.q_ff, self.g_f)
@@ -535,8 +562,13 @@ class _EliminatedKKT:
             return rhs.astype(np.result_type(rhs, self.q_ff.dtype))
         if self.factor is None:
             raise ValueError("the last refactorisation failed: the system is singular")
-        if np.iscomplexobj(rhs) and self.method == "ldl":
-            return self.factor.solve(rhs.real) + 1j * self.factor.solve(rhs.imag)
+        if self.method == "ldl":
+            try:
+                if np.iscomplexobj(rhs):
+                    return self.factor.solve(rhs.real) + 1j * self.factor.solve(rhs.imag)
+                return self.factor.solve(rhs)
+            except _InaccurateLDL as error:
+                self._fall_back_to_lu(error)
         return self.factor.solve(rhs)
 
 
@@ -732,7 +764,10 @@ class _QuasiDefiniteLDL:
         # The residual relative to the unknowns x, not the multipliers: dependent rows leave
         # the regularised system solvable, with multipliers growing like 1 / delta, while
         # the rows' residual stays of the order of the right-hand side.
-        _check_residual(b - self._augmented_product(best), best[:n], b, self.system_norm)
+        try:
+            _check_residual(b - self._augmented_product(best), best[:n], b, self.system_norm)
+        except ValueError as error:
+            raise _InaccurateLDL(str(error)) from None
         return best
 
     def _augmented_product(self, solution: NDArray) -> NDArray:
@@ -828,6 +863,12 @@ def _same_pattern(
     return known is not None and all(
         a.shape == b.shape and np.array_equal(a, b) for a, b in zip(pattern, known, strict=True)
     )
+
+
+class _InaccurateLDL(ValueError):
+    """An LDL^T solve whose refinement stalled above the residual tolerance: the system
+    is not shown singular (its inertia was right), only too ill-conditioned for the
+    regularised factorisation, and SuperLU with pivoting is tried instead."""
 
 
 def _vanishing_pivot() -> ValueError:

@@ -589,3 +589,45 @@ def test_a_singular_refactorisation_is_reported_and_not_solved_with(method):
     solver.refactor(conformal_energy_matrix(mesh, FAMILY))
     fresh = ConformalSolver(conformal_energy_matrix(mesh, FAMILY), constraints).solve()
     assert relative_error(solver.solve(), fresh) < 1e-12
+
+
+def test_auto_falls_back_to_superlu_when_ldl_refinement_cannot_meet_the_residual(monkeypatch):
+    # Without refinement steps a first LDL^T solve leaves 1e-9 to 1e-6 of relative
+    # residual, over the 1e-8 the solver checks: "auto" must then solve by SuperLU (the
+    # same solution), and "ldl", asked for by name, must report it.
+    import retarget.solve as solve_module
+
+    mesh, problems = real_problems("hexagon")
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 70))
+    constraints = problems["border and points"]
+    expected = ConformalSolver(matrix, constraints, method="lu").solve()
+    monkeypatch.setattr(solve_module, "REFINEMENT_STEPS", 0)
+    monkeypatch.setattr(solve_module, "RESIDUAL_TOLERANCE", 1e-15)
+    with pytest.raises(ValueError, match="ill-conditioned"):
+        ConformalSolver(matrix, constraints, method="ldl")
+    solver = ConformalSolver(matrix, constraints)
+    assert solver.method == "lu" and solver._core.fell_back
+    monkeypatch.setattr(solve_module, "RESIDUAL_TOLERANCE", 1e-8)
+    assert relative_error(solver.solve(), expected) < 1e-9
+    # Refactorising keeps SuperLU and stays exact.
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 71))
+    solver.refactor(second)
+    fresh = ConformalSolver(second, constraints, method="lu").solve()
+    assert solver.method == "lu" and relative_error(solver.solve(), fresh) < 1e-9
+
+
+def test_auto_solves_what_ldl_alone_could_not_after_a_refactorisation(monkeypatch):
+    import retarget.solve as solve_module
+
+    mesh, problems = real_problems("hexagon")
+    constraints = problems["border and points"]
+    solver = ConformalSolver(conformal_energy_matrix(mesh, FAMILY), constraints)
+    assert solver.method == "ldl"
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 72))
+    monkeypatch.setattr(solve_module, "REFINEMENT_STEPS", 0)
+    monkeypatch.setattr(solve_module, "RESIDUAL_TOLERANCE", 1e-15)
+    solver.refactor(second)
+    assert solver.method == "lu"
+    monkeypatch.setattr(solve_module, "RESIDUAL_TOLERANCE", 1e-8)
+    expected = ConformalSolver(second, constraints, method="lu").solve()
+    assert relative_error(solver.solve(), expected) < 1e-9
