@@ -19,6 +19,7 @@ by half a pixel before rendering.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import math
 import re
@@ -413,23 +414,17 @@ def retarget(
             return cropped
         timings["solve"] += seconds  # the crop candidates tried and not kept
 
-    tic = time.perf_counter()
-    half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
-    centred = dataclasses.replace(grid, vertices=grid.vertices - half)
-    rendered = render(
-        source, centred, deformed - half, (out_height, out_width), coordinates,
-        interpolation=interpolation, accuracy=accuracy, threads=threads,
-    )
-    timings["render"] = time.perf_counter() - tic
+    diagnostics: dict[str, Any] = {}
+    output = None
+    if not _SOLVE_ONLY.get():
+        tic = time.perf_counter()
+        output, diagnostics = _rendered(source, grid, deformed, (out_width, out_height),
+                                        coordinates, interpolation, accuracy, threads)
+        timings["render"] = time.perf_counter() - tic
     timings["total"] = time.perf_counter() - started
 
     diagnostics = {
-        "flipped_faces": int(rendered.flipped_faces.size),
-        "uncovered_pixels": int(rendered.uncovered_pixels),
-        "inverted_points": int(rendered.inverted_points),
-        "not_converged": int(rendered.not_converged),
-        "mean_iterations": float(rendered.mean_iterations),
-        "max_iterations": int(rendered.max_iterations),
+        **diagnostics,
         "stiffening_rounds": rounds,
         "crop": 0.0,
         "floor": float(floor),
@@ -438,11 +433,44 @@ def retarget(
         "vertices": int(grid.vertices.shape[0]),
     }
     return RetargetResult(
-        image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
+        image=output, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
         crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
         lines=segments, line_bending=bending,
     )
+
+
+#: Set while :func:`_cropped` solves its candidate windows: :func:`retarget` then returns
+#: before rendering (``image`` None), and only the window kept is rendered.
+_SOLVE_ONLY: contextvars.ContextVar[bool] = contextvars.ContextVar(
+    "retarget_solve_only", default=False)
+
+
+def _rendered(
+    source: NDArray,
+    grid: Mesh,
+    deformed: NDArray[np.complex128],
+    out_size: tuple[int, int],
+    coordinates: str,
+    interpolation: str,
+    accuracy: str,
+    threads: int | None,
+) -> tuple[NDArray, dict[str, Any]]:
+    """The output image of a solved mesh and the render's diagnostics."""
+    half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
+    centred = dataclasses.replace(grid, vertices=grid.vertices - half)
+    rendered = render(
+        source, centred, deformed - half, (out_size[1], out_size[0]), coordinates,
+        interpolation=interpolation, accuracy=accuracy, threads=threads,
+    )
+    return rendered.image, {
+        "flipped_faces": int(rendered.flipped_faces.size),
+        "uncovered_pixels": int(rendered.uncovered_pixels),
+        "inverted_points": int(rendered.inverted_points),
+        "not_converged": int(rendered.not_converged),
+        "mean_iterations": float(rendered.mean_iterations),
+        "max_iterations": int(rendered.max_iterations),
+    }
 
 
 #: Most rounds of local stiffening before blending the weights towards uniform.
@@ -610,12 +638,16 @@ def _cropped(
         # The window's part of the same importance map and protection: the cues are not
         # computed again, and every candidate is scored on the map the warp alone had.
         map_part = _map_window(importance.shape, part, (rows, cols))
-        result = retarget(
-            source[part], size=out_size, crop="none",
-            importance_map=importance[map_part],
-            protect_mask=layers.protected[map_part] if layers.protected.any() else None,
-            **{**options, "importance": "none", "importance_mode": "replace"},
-        )
+        token = _SOLVE_ONLY.set(True)
+        try:
+            result = retarget(
+                source[part], size=out_size, crop="none",
+                importance_map=importance[map_part],
+                protect_mask=layers.protected[map_part] if layers.protected.any() else None,
+                **{**options, "importance": "none", "importance_mode": "replace"},
+            )
+        finally:
+            _SOLVE_ONLY.reset(token)
         score = (warp_score(result.mesh, result.deformed, mean_importance_per_face(
             result.mesh, result.importance), scale) + LOST_WEIGHT * window[1]
             + CUT_WEIGHT * float(cut))
@@ -624,6 +656,15 @@ def _cropped(
     if best is None:
         return None
     result, start, stop, lost = best
+    # Only the window kept is rendered (the candidates were solved only).
+    part = (slice(None), slice(start, stop)) if axis == 0 else (slice(start, stop),)
+    tic = time.perf_counter()
+    output, rendered = _rendered(
+        source[part], result.mesh, result.deformed, out_size, options["coordinates"],
+        options["interpolation"], options["accuracy"], options["threads"])
+    result = dataclasses.replace(
+        result, image=output, diagnostics={**rendered, **result.diagnostics},
+        timings={**result.timings, "render": time.perf_counter() - tic})
     offset = start * (1.0 if axis == 0 else 1j)
     shown = start * scale
     window_box = ((shown, 0.0, shown + out_width, float(out_height)) if axis == 0 else

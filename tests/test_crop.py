@@ -1,6 +1,7 @@
 """Crop and warp together (retarget.crop): the window choice, its score,
 and the crop parameter at the library's boundary."""
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -17,6 +18,7 @@ from retarget.crop import (
     warp_score,
 )
 from retarget.mesh import regular_mesh
+from retarget.render import render
 
 objects = bench_module("objects")
 
@@ -131,3 +133,29 @@ def test_bad_crop_values_name_the_parameter(bad):
                                               (None, "none")])
 def test_good_crop_values(given, meant):
     assert check_crop(given) == meant
+
+
+def test_only_the_window_kept_is_rendered(monkeypatch):
+    # The candidate windows are solved and scored, not rendered; the window kept is
+    # rendered once, and its image is the render of its own mesh and solution.
+    import retarget.pipeline as pipeline
+
+    width, height = objects.input_shape("16:9", 320)
+    scene = next(s for s in objects.scenes(width, height) if s.name == "disk/brick")
+    calls = []
+    real_render = pipeline.render
+    monkeypatch.setattr(pipeline, "render", lambda *a, **k: calls.append(a[3]) or
+                        real_render(*a, **k))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = retarget(scene.image, aspect="9:16", crop="auto")
+    assert result.diagnostics["crop"] > 0  # a window was kept
+    assert calls == [result.image.shape[:2]]
+    assert {"flipped_faces", "inverted_points", "stiffening_rounds"} <= set(
+        result.diagnostics)
+    start, stop = result.diagnostics["crop_source"]
+    half = 0.5 + 0.5j
+    mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - start - half)
+    direct = render(scene.image[:, start:stop], mesh, result.deformed - half,
+                    result.image.shape[:2])
+    np.testing.assert_array_equal(direct.image, result.image)
