@@ -4,8 +4,10 @@ One kernel, :func:`render_faces`, rasterises every usable deformed face over its
 box clipped to the output and inverts the face's barycentric map at each covered pixel
 centre, writing the source position into a ``(rows, cols, 2)`` float32 map. It runs in
 parallel over faces (``prange``); a pixel belongs to at most one face by the tie rule, so
-no two faces of a fold-free mesh write the same pixel (overlapping faces after a fold-over
-race benignly: one of them wins).
+no two faces of a fold-free mesh write the same pixel. Faces that may overlap (a fold,
+or a face that intersects itself, with positive signed area) would race for a pixel, so
+:func:`retarget.render.render` gives them to later calls in groups of disjoint bounding
+boxes, and the result is the same in every run.
 
 Rasterising. For pixel row ``y`` (pixel centres ``x = col``, ``y = row``) every edge is
 taken from its lower to its upper endpoint (in y, ties by x), it crosses the row when

@@ -395,6 +395,70 @@ def _flipped_faces(targets: NDArray[np.complex128]) -> tuple[NDArray[np.intp], N
     return flipped, usable
 
 
+#: Angle sums (radians) farther than this from their regular values mark a face that
+#: may overlap others (:func:`_overlap_suspects`).
+ANGLE_SUM_TOLERANCE = 1e-6
+
+
+def _overlap_suspects(
+    faces: NDArray[np.intp], source: NDArray[np.complex128], targets: NDArray[np.complex128]
+) -> NDArray[np.bool_]:
+    """Deformed faces that may overlap another: (F,) bool.
+
+    A mesh of positively oriented simple faces whose interior vertices keep an angle sum
+    of 2 pi is locally injective, so only these can overlap: a face whose interior angles
+    do not sum to ``(n - 2) pi`` (self-intersecting, or flipped), and every face around an
+    interior vertex (one whose source angle sum is 2 pi) whose deformed angle sum is not
+    2 pi (the faces around it wind twice). Angles are taken in [0, 2 pi).
+    """
+    sides = targets.shape[1]
+
+    def corner_angles(polygons: NDArray[np.complex128]) -> NDArray[np.float64]:
+        before = np.roll(polygons, 1, axis=1) - polygons
+        after = np.roll(polygons, -1, axis=1) - polygons
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.mod(np.angle(before / after), 2 * np.pi)
+
+    angles = corner_angles(targets)
+    bad = np.abs(angles.sum(axis=1) - (sides - 2) * np.pi) > ANGLE_SUM_TOLERANCE
+    bad |= ~np.isfinite(angles).all(axis=1)
+    count = int(faces.max()) + 1
+    at_vertex = np.bincount(faces.ravel(), weights=np.nan_to_num(angles).ravel(),
+                            minlength=count)
+    regular = np.bincount(faces.ravel(), weights=corner_angles(source).ravel(),
+                          minlength=count)
+    interior = np.abs(regular - 2 * np.pi) <= ANGLE_SUM_TOLERANCE
+    winding = interior & (np.abs(at_vertex - 2 * np.pi) > ANGLE_SUM_TOLERANCE)
+    return bad | winding[faces].any(axis=1)
+
+
+def _disjoint_groups(
+    targets: NDArray[np.complex128], chosen: NDArray[np.bool_]
+) -> list[NDArray[np.bool_]]:
+    """The chosen faces split into groups whose deformed bounding boxes are pairwise
+    disjoint, greedily in face order: a list of (F,) masks (none if nothing is chosen).
+    Only the few faces that may overlap others are chosen, so the loop over them is short.
+    """
+    index = np.flatnonzero(chosen)
+    if index.size == 0:
+        return []
+    x, y = targets[index].real, targets[index].imag
+    x0, x1, y0, y1 = x.min(axis=1), x.max(axis=1), y.min(axis=1), y.max(axis=1)
+    meets = ((x0[:, None] <= x1[None, :]) & (x0[None, :] <= x1[:, None])
+             & (y0[:, None] <= y1[None, :]) & (y0[None, :] <= y1[:, None]))
+    group = np.full(index.size, -1)
+    for i in range(index.size):
+        taken = np.zeros(index.size + 1, dtype=bool)
+        taken[group[meets[i] & (group >= 0)]] = True
+        group[i] = int(np.argmin(taken))
+    masks = []
+    for g in range(int(group.max()) + 1):
+        mask = np.zeros(chosen.shape, dtype=bool)
+        mask[index[group == g]] = True
+        masks.append(mask)
+    return masks
+
+
 def _render_compiled(
     image: NDArray,
     mesh: Mesh,
@@ -420,15 +484,26 @@ def _render_compiled(
     source_map = np.empty((rows, cols, 2), dtype=np.float32)
     covered = np.zeros((rows, cols), dtype=np.uint8)
     stats = np.zeros((faces.shape[0], 4), dtype=np.int64)
+    # Faces that may overlap others are rendered after the rest, in groups of faces whose
+    # bounding boxes are disjoint: a pixel two faces claim goes to the later group, the
+    # same in every run (within one parallel pass the winner would depend on the
+    # threads' timing).
+    overlapping = usable & _overlap_suspects(faces, source, targets)
+    passes = [usable & ~overlapping, *_disjoint_groups(targets, overlapping)]
+    arrays = (np.ascontiguousarray(source.real), np.ascontiguousarray(source.imag),
+              np.ascontiguousarray(targets.real), np.ascontiguousarray(targets.imag))
     previous = numba.get_num_threads()
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     try:
-        _raster.render_faces(
-            np.ascontiguousarray(source.real), np.ascontiguousarray(source.imag),
-            np.ascontiguousarray(targets.real), np.ascontiguousarray(targets.imag),
-            usable.astype(np.uint8), _raster.FAMILY_CODES[coordinates], tol, max_iter,
-            step, REFINE_TOLERANCE, source_map, covered, stats,
-        )
+        for rendered in passes:
+            if not rendered.any():
+                continue
+            pass_stats = np.zeros_like(stats)
+            _raster.render_faces(
+                *arrays, rendered.astype(np.uint8), _raster.FAMILY_CODES[coordinates], tol,
+                max_iter, step, REFINE_TOLERANCE, source_map, covered, pass_stats,
+            )
+            stats[rendered] = pass_stats[rendered]
     finally:
         numba.set_num_threads(previous)
     inside = covered.view(bool)

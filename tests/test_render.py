@@ -450,3 +450,69 @@ def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
     deviation = np.hypot(*(fast.source_map - exact.source_map).transpose(2, 0, 1))
     assert deviation.max() < 0.05
     assert np.quantile(deviation, 0.99) < REFINE_TOLERANCE
+
+
+def _overlapping_warp():
+    """A handle dragged 11 px on a small photo: three faces around it overlap, all of
+    positive signed area (one of them self-intersecting)."""
+    photo = np.ascontiguousarray(skimage.data.astronaut()[::4, ::4])
+    result = retarget(photo, size=(100, 128), points=[((64, 64), (75, 62)),
+                      ((100, 30), (None, 23))], floor=0.2, mesh="square", crop="none")
+    half = 0.5 + 0.5j
+    mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - half)
+    return photo, mesh, result.deformed - half, result.image.shape[:2]
+
+
+def test_overlap_suspects_are_the_faces_that_can_overlap(mesh):
+    from retarget.render import _overlap_suspects
+
+    faces = mesh.faces
+    source = mesh.vertices[faces]
+    # A similarity moves nothing out of place.
+    moved = (0.7 + 0.2j) * mesh.vertices + 3 - 2j
+    assert not _overlap_suspects(faces, source, moved[faces]).any()
+    # An interior vertex pushed across its neighbours: faces around it intersect
+    # themselves, and the vertices next to it wind twice; faces two rings away are not
+    # suspected.
+    interior = np.argmin(np.abs(mesh.vertices - (mesh.width + 1j * mesh.height) / 2))
+    pushed = mesh.vertices.copy()
+    pushed[interior] += 2.5 * mesh.edge
+    suspects = _overlap_suspects(faces, source, pushed[faces])
+    around = (faces == interior).any(axis=1)
+    ring = np.isin(faces, faces[around]).any(axis=1)
+    assert suspects[around].all() and not suspects[~ring].any()
+    _, overlap_mesh, deformed, _ = _overlapping_warp()
+    polygons = deformed[overlap_mesh.faces]
+    assert (signed_area(polygons) > 0).all()
+    assert _overlap_suspects(overlap_mesh.faces, overlap_mesh.vertices[overlap_mesh.faces],
+                             polygons).sum() >= 2
+
+
+def test_overlapping_faces_render_the_same_in_every_run():
+    # Overlapping faces claim the same pixels; the compiled engine renders them in
+    # groups after the rest, so the winner does not depend on the threads' timing (before,
+    # one pixel of this warp took either face's colour, 116 levels apart, run to run).
+    photo, mesh, deformed, shape = _overlapping_warp()
+    first = render(photo, mesh, deformed, shape, threads=2)
+    for _ in range(12):
+        again = render(photo, mesh, deformed, shape, threads=2)
+        np.testing.assert_array_equal(again.source_map, first.source_map)
+
+
+def test_disjoint_groups_partition_the_chosen_faces(mesh):
+    from retarget.render import _disjoint_groups
+
+    rng = np.random.default_rng(5)
+    targets = mesh.vertices[mesh.faces] + rng.normal(0, 3, mesh.faces.shape)
+    chosen = rng.random(mesh.faces.shape[0]) < 0.4
+    groups = _disjoint_groups(targets, chosen)
+    assert len(groups) > 1
+    np.testing.assert_array_equal(np.sum(groups, axis=0), chosen.astype(int))
+    for group in groups:
+        boxes = targets[group]
+        x0, x1 = boxes.real.min(1), boxes.real.max(1)
+        y0, y1 = boxes.imag.min(1), boxes.imag.max(1)
+        meets = ((x0[:, None] <= x1) & (x0 <= x1[:, None]) & (y0[:, None] <= y1)
+                 & (y0 <= y1[:, None]))
+        np.testing.assert_array_equal(meets, np.eye(group.sum(), dtype=bool))
+    assert _disjoint_groups(targets, np.zeros_like(chosen)) == []
