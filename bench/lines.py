@@ -25,6 +25,7 @@ side (none | auto) to ``--out``.
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import statistics
 import sys
@@ -106,6 +107,87 @@ def line_scenes(width: int, height: int):
         yield name, image, masks, segments
 
 
+def _clipped(width: int, height: int, point: complex, direction: complex,
+             margin: float) -> tuple[float, float, float, float]:
+    """The chord of the line through ``point`` along ``direction`` across the image,
+    ``margin`` pixels inside its border, as (x0, y0, x1, y1)."""
+    low, high = -math.inf, math.inf
+    for origin, step, size in ((point.real, direction.real, width),
+                               (point.imag, direction.imag, height)):
+        if abs(step) < 1e-9:
+            continue
+        a, b = (margin - origin) / step, (size - margin - origin) / step
+        low, high = max(low, min(a, b)), min(high, max(a, b))
+    p, q = point + low * direction, point + high * direction
+    return p.real, p.imag, q.real, q.imag
+
+
+#: Where a random scene's lines pass, relative to its objects.
+PLACES = ("near", "through", "away")
+
+
+def random_scenes(width: int, height: int, seeds: range):
+    """Random scenes: 1-2 ellipses (photo fills) over a random texture, 2-3 long lines at
+    random angles (horizontal, vertical or any), each passing near an object (a gap of
+    3-8 % of the shorter side), through one, or away from all (at least 12 %).
+
+    Yields (name, image, object masks, drawn segments as (N, 2) complex pixel centres).
+    """
+    short = min(width, height)
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        texture = str(rng.choice(["brick", "grass", "gravel", "photo"]))
+        objects = []
+        for _ in range(int(rng.integers(1, 3))):
+            radius = rng.uniform(0.13, 0.22) * short
+            ax, ay = radius * rng.uniform(0.75, 1.3), radius
+            cx = rng.uniform(0.2, 0.8) * width
+            cy = rng.uniform(0.3, 0.7) * height
+            objects.append((cx + 1j * cy, ax, ay))
+        masks = [_ellipse(width, height, c.real, c.imag, ax, ay) for c, ax, ay in objects]
+        fills = [str(rng.choice(["astronaut", "coffee", "chelsea"])) for _ in masks]
+        lines, places = [], []
+        for _ in range(int(rng.integers(2, 4))):
+            place = str(rng.choice(PLACES))
+            kind = rng.choice(["horizontal", "vertical", "slanted"])
+            angle = {"horizontal": 0.0, "vertical": math.pi / 2}.get(
+                str(kind), rng.uniform(0, math.pi))
+            direction = complex(math.cos(angle), math.sin(angle))
+            centre, ax, ay = objects[int(rng.integers(len(objects)))]
+            # The ellipse's extent across the line (its support in the normal direction).
+            normal = 1j * direction
+            reach = math.hypot(ax * normal.real, ay * normal.imag)
+            if place == "near":
+                offset = reach + rng.uniform(0.03, 0.08) * short
+                point = centre + rng.choice([-1, 1]) * offset * normal
+            elif place == "through":
+                point = centre + rng.uniform(-0.4, 0.4) * reach * normal
+            else:
+                for _ in range(50):
+                    point = complex(rng.uniform(0.05, 0.95) * width,
+                                    rng.uniform(0.05, 0.95) * height)
+                    gaps = [abs(((point - c) * np.conj(direction)).imag)
+                            - math.hypot(a * normal.real, b * normal.imag)
+                            for c, a, b in objects]
+                    if min(gaps) >= 0.12 * short:
+                        break
+                else:
+                    continue
+            x0, y0, x1, y1 = _clipped(width, height, point, direction,
+                                      rng.uniform(0.02, 0.06) * short)
+            if math.hypot(x1 - x0, y1 - y0) < 0.4 * max(width, height):
+                continue
+            lines.append((x0, y0, x1, y1))
+            places.append(place[0])
+        if not lines:
+            continue
+        colour = (20, 20, 20) if rng.random() < 0.5 else (240, 240, 235)
+        image = _draw(_compose(background(texture, width, height), masks, fills), lines,
+                      colour)
+        segments = np.array([[x0 + 1j * y0, x1 + 1j * y1] for x0, y0, x1, y1 in lines])
+        yield f"#{seed} {''.join(places)}/{texture}", image, masks, segments
+
+
 def photos():
     """(name, image, target aspect) of photos with real lines."""
     yield "camera", data.camera(), "3:4"
@@ -133,22 +215,36 @@ def _timed(image, aspect, runs, **options):
     return results, {key: min(v) for key, v in seconds.items()}
 
 
-def _row(name, case, dev_none, dev_auto, prop_none, prop_auto, ratio, count):
-    over_none = int(np.sum(dev_none > DEVIATION_TARGET))
-    over_auto = int(np.sum(dev_auto > DEVIATION_TARGET))
-    props = (f"{prop_none:8.3f}{prop_auto:8.3f}" if np.isfinite(prop_none)
-             else f"{'-':>8}{'-':>8}")
-    print(f"{name:<22}{case:<10}{count:>4}{dev_none.max(initial=0):9.2f}{over_none:>4}"
-          f"{dev_auto.max(initial=0):9.2f}{over_auto:>4}{props}{ratio:8.2f}")
+#: The aspect changes of every generated scene.
+ASPECTS = (("4:3", "1:1"), ("16:9", "1:1"), ("1:1", "16:9"), ("4:3", "9:16"))
+
+
+def _row(name: str, case: str, count: int, excess: dict, change: float, ratio: float
+         ) -> None:
+    over = {key: int(np.sum(value > DEVIATION_TARGET)) for key, value in excess.items()}
+    shown = f"{change:+9.4f}" if np.isfinite(change) else f"{'-':>9}"
+    print(f"{name:<26}{case:<11}{count:>3}{excess['none'].max(initial=0):8.2f}"
+          f"{over['none']:>3}{excess['auto'].max(initial=0):8.2f}{over['auto']:>3}"
+          f"{shown}{ratio:7.2f}")
+
+
+def _plain(result) -> NDArray[np.complex128]:
+    """The mesh under the plain resize to the result's size (a straight line's own map)."""
+    height, width = result.image.shape[:2]
+    vertices = result.mesh.vertices
+    return (vertices.real * width / result.mesh.width
+            + 1j * vertices.imag * height / result.mesh.height)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=640, help="long side of the scenes")
     parser.add_argument("--runs", type=int, default=3, help="timed runs per setting")
+    parser.add_argument("--seeds", type=int, default=12, help="random scenes per aspect")
     parser.add_argument("--weight", type=float, default=None, help="line_weight")
     parser.add_argument("--min-length", type=float, default=None, help="line_min_length")
     parser.add_argument("--crop", default="none")
+    parser.add_argument("--no-photos", action="store_true", help="generated scenes only")
     parser.add_argument("--out", default="bench/out/lines",
                         help="where the photos' side-by-side images (none | auto) go")
     args = parser.parse_args()
@@ -159,34 +255,46 @@ def main() -> None:
         extra["line_min_length"] = args.min_length
     options = {"none": dict(lines="none", crop=args.crop),
                "auto": dict(lines="auto", crop=args.crop, **extra)}
-    print(f"largest line deviation (output px) and lines over {DEVIATION_TARGET:g} px, "
-          f"proportion change (factor >= 1), time auto/none (best of {args.runs})")
-    print(f"{'case':<22}{'aspect':<10}{'n':>4}{'none':>9}{'>1':>4}{'auto':>9}{'>1':>4}"
-          f"{'p none':>8}{'p auto':>8}{'time':>8}")
-    ratios, worst_auto, worst_prop = [], 0.0, -1.0
+    print(f"per case: the largest line deviation beyond the straight drawing's own (output "
+          f"px) and the lines over {DEVIATION_TARGET:g} px, none and auto; the objects' "
+          f"proportion change, auto minus none (worst object); time auto / none (least of "
+          f"{args.runs} interleaved runs). Random scenes: lines n(ear), t(hrough), a(way)")
+    print(f"{'case':<26}{'aspect':<11}{'n':>3}{'none':>8}{'>1':>3}{'auto':>8}{'>1':>3}"
+          f"{'prop':>9}{'time':>7}")
+    worst_excess, over_lines, all_lines = 0.0, 0, 0
+    changes: list[float] = []
+    ratios: list[float] = []
+    total = {"none": 0.0, "auto": 0.0}
     # Warm up (the compiled renderer, OpenCV's first calls) before anything is timed.
     retarget(data.camera()[:64, :64], aspect="1:2", lines="auto")
-    for source, target in (("4:3", "1:1"), ("16:9", "1:1")):
+    for source, target in ASPECTS:
         width, height = input_shape(source, args.size)
-        for name, image, masks, segments in line_scenes(width, height):
+        scenes = [*line_scenes(width, height),
+                  *random_scenes(width, height, range(args.seeds))]
+        for name, image, masks, segments in scenes:
             results, seconds = _timed(image, target, args.runs, **options)
             area = segments + (0.5 + 0.5j)  # pixel centres -> area coordinates
             labels = label_image(Scene(name, image, tuple(masks)))
-            dev, prop = {}, {}
+            own = line_bending(results["none"].mesh, _plain(results["none"]), area)
+            excess, proportion = {}, {}
             for key, result in results.items():
-                dev[key] = line_bending(result.mesh, result.deformed, area)
+                excess[key] = line_bending(result.mesh, result.deformed, area) - own
                 after = warped_labels(result, labels)
-                prop[key] = max(proportion_change(labels == k, after == k)
-                                for k in range(1, len(masks) + 1))
+                proportion[key] = np.array([proportion_change(labels == k, after == k)
+                                            for k in range(1, len(masks) + 1)])
+            change = float(np.max(proportion["auto"] - proportion["none"]))
             ratio = seconds["auto"] / seconds["none"]
+            for key in total:
+                total[key] += seconds[key]
             ratios.append(ratio)
-            worst_auto = max(worst_auto, float(dev["auto"].max()))
-            worst_prop = max(worst_prop, prop["auto"] - prop["none"])
-            _row(name, f"{source}->{target}", dev["none"], dev["auto"], prop["none"],
-                 prop["auto"], ratio, segments.shape[0])
+            changes.append(change)
+            worst_excess = max(worst_excess, float(excess["auto"].max()))
+            over_lines += int(np.sum(excess["auto"] > DEVIATION_TARGET))
+            all_lines += excess["auto"].size
+            _row(name, f"{source}->{target}", segments.shape[0], excess, change, ratio)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for name, image, target in photos():
+    for name, image, target in ([] if args.no_photos else photos()):
         results, seconds = _timed(image, target, args.runs, **options)
         pair = [np.atleast_3d(results[key].image) for key in ("none", "auto")]
         gap = np.full((pair[0].shape[0], 8, pair[0].shape[2]), 255, np.uint8)
@@ -194,18 +302,34 @@ def main() -> None:
         if side_by_side.shape[2] == 3:
             side_by_side = cv2.cvtColor(side_by_side, cv2.COLOR_RGB2BGR)
         cv2.imwrite(str(out / f"{name}_none_auto.png"), side_by_side)
+        # Real lines: the segments lines="auto" detects, measured under both maps (a
+        # plain resize keeps them straight: their own deviation is 0).
         segments = results["auto"].lines
-        dev = {key: line_bending(r.mesh, r.deformed, segments) for key, r in results.items()}
+        excess = {key: line_bending(r.mesh, r.deformed, segments)
+                  for key, r in results.items()}
         ratio = seconds["auto"] / seconds["none"]
+        for key in total:
+            total[key] += seconds[key]
         ratios.append(ratio)
-        _row(name, f"->{target}", dev["none"], dev["auto"], float("nan"), float("nan"),
-             ratio, segments.shape[0])
-        worst_auto = max(worst_auto, float(dev["auto"].max(initial=0)))
+        worst_excess = max(worst_excess, float(excess["auto"].max(initial=0)))
+        over_lines += int(np.sum(excess["auto"] > DEVIATION_TARGET))
+        all_lines += excess["auto"].size
+        _row(name, f"->{target}", segments.shape[0], excess, float("nan"), ratio)
     print()
-    print(f"worst line deviation with lines='auto': {worst_auto:.2f} px "
-          f"(target {DEVIATION_TARGET:g}); worst proportion change added: {worst_prop:+.4f} "
-          f"(target {PROPORTION_TARGET}); time ratio median {statistics.median(ratios):.2f}, "
-          f"max {max(ratios):.2f} (target {TIME_TARGET}); photos side by side in {out}/")
+    worse = int(np.sum(np.array(changes) > PROPORTION_TARGET))
+    slow = int(np.sum(np.array(ratios) > TIME_TARGET))
+    print(f"{len(ratios)} cases, {args.runs} timed runs per setting and case")
+    print(f"lines: {over_lines} of {all_lines} more than {DEVIATION_TARGET:g} px beyond their "
+          f"straight drawing with lines='auto', worst {worst_excess:.2f} px "
+          f"(target: none over {DEVIATION_TARGET:g})")
+    print(f"objects: {worse} of {len(changes)} cases worse by more than {PROPORTION_TARGET} in "
+          f"proportion with lines='auto', worst {max(changes):+.4f} "
+          f"(target: none over {PROPORTION_TARGET})")
+    print(f"time: auto / none median {statistics.median(ratios):.2f}, all cases together "
+          f"{total['auto'] / total['none']:.2f}, worst {max(ratios):.2f}, {slow} cases over "
+          f"{TIME_TARGET} (target: at most {TIME_TARGET})")
+    if not args.no_photos:
+        print(f"photos side by side in {out}/")
 
 
 if __name__ == "__main__":

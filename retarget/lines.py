@@ -21,19 +21,25 @@ them: the same rows as the point constraints
 
     ``E_lines(w) = weight * A * sum_k (n . (f(s_{k-1}) - 2 f(s_k) + f(s_{k+1})) / h)^2``
 
-with ``n`` the unit normal of the *source* segment and ``A`` the area of one face. Why
-that form:
+with ``n`` the unit normal of the segment's image under the *plain stretch*
+``S = diag(W'/W, H'/H)`` (the map a plain resize applies, and the one the warp is close to
+on average), ``n = i S(q - p) / |S(q - p)|``, and ``A`` the area of one face. Why that form:
 
 - Second differences vanish on every real affine map of the samples (equal spacing), so
   the term does not fight the global squeeze: a line may stretch or shrink along itself,
   and the rectangle-to-rectangle stretch costs nothing.
-- Only the component across the source direction counts, so a non-uniform stretch
+- Only the component across the line's expected image counts, so a non-uniform stretch
   along the line (unequal spacing of the images) is free: only turning is charged.
-  Measuring across the *original* direction, not the deformed one, keeps the term
-  quadratic (one linear solve, no iteration). A straight image line is free whatever its
-  rotation (its second differences vanish); on a line rotated by theta, a bend is seen
-  at ``cos theta`` of its size and an uneven stretch at ``sin theta``, both negligible
-  for the mild rotations of a retargeting (a few degrees).
+  Measuring across a fixed direction, not the deformed one, keeps the term quadratic
+  (one linear solve, no iteration). A straight image line is free whatever its rotation
+  (its second differences vanish); on an image rotated by theta from ``S(q - p)``, a bend
+  is seen at ``cos theta`` of its size and an uneven stretch at ``sin theta``.
+  The direction matters: a slanted line turns under the stretch itself (a 60 degree
+  line by 14 degrees at 16:9 -> 1:1). Measured across the *source* direction, second
+  differences along the source line are free, and on the turned image they are partly
+  across it (``sin theta``): a bend the term cannot see. On ``bench/lines.py`` such a line
+  kept a 6 px bow whatever the weight while the term fell to 1e-9; measured across the
+  stretched direction it bends 1.3 px.
 - ``(n . d_k) / h`` is the turning angle between consecutive chords (to first order),
   and ``A`` a face's area, so ``weight = 1`` charges a turn of theta at one sample like a
   face of weight 1 distorted by theta in the conformal energy: ``weight`` is on the scale
@@ -397,11 +403,14 @@ def line_energy_matrix(
     segments: ArrayLike,
     coordinates: str = "mean_value",
     weight: float = DEFAULT_WEIGHT,
+    *,
+    stretch: tuple[float, float] = (1.0, 1.0),
 ) -> sp.csr_matrix:
     """The bending energy of the segments as a real ``(2V, 2V)`` PSD matrix.
 
     ``x^T M x`` with ``x = [Re w; Im w]`` is ``weight * A * sum_k (n . d_k / h)^2`` over
-    the second differences ``d_k`` of each segment's sample images (see the module).
+    the second differences ``d_k`` of each segment's sample images, ``n`` the unit normal
+    of the segment's image under the plain stretch (see the module).
 
     Parameters
     ----------
@@ -413,6 +422,13 @@ def line_energy_matrix(
     weight : float
         Weight of the term, >= 0.
 
+    Other Parameters
+    ----------------
+    stretch : (float, float)
+        Scale factors ``(sx, sy)`` of the plain stretch the warp is close to (output over
+        input size): the bend is measured across ``diag(sx, sy) (q - p)``. ``(1, 1)``
+        measures across the source segment.
+
     Returns
     -------
     matrix : (2V, 2V) float sparse csr matrix
@@ -420,6 +436,9 @@ def line_energy_matrix(
     """
     if isinstance(weight, bool) or not math.isfinite(weight) or weight < 0:
         raise ValueError(f"weight must be a finite number >= 0, got {weight!r}")
+    sx, sy = (float(v) for v in stretch)
+    if not (math.isfinite(sx) and math.isfinite(sy) and sx > 0 and sy > 0):
+        raise ValueError(f"stretch must be two positive factors, got {stretch!r}")
     count = mesh.vertices.shape[0]
     seg = _segments(segments)
     seg = seg[np.abs(seg[:, 1] - seg[:, 0]) > 1e-9 * mesh.edge]
@@ -434,16 +453,25 @@ def line_energy_matrix(
     middle = np.flatnonzero(interior)
     spacing = np.abs(seg[:, 1] - seg[:, 0]) / (counts - 1)
     scale = math.sqrt(weight * mesh.face_area) / spacing[owner]
-    rows = np.repeat(np.arange(middle.size), 3)
-    cols = np.stack([middle - 1, middle, middle + 1], axis=1).ravel()
-    values = (scale[:, None] * np.array([1.0, -2.0, 1.0])).ravel()
-    second = sp.csr_matrix((values, (rows, cols)), shape=(middle.size, operator.shape[0]))
-    db = (second @ operator).tocsr()
-    direction = (seg[:, 1] - seg[:, 0]) / np.abs(seg[:, 1] - seg[:, 0])
-    normal = 1j * direction[owner]
-    rows_real = sp.hstack([sp.diags(normal.real) @ db, sp.diags(normal.imag) @ db],
-                          format="csr")
-    matrix = (rows_real.T @ rows_real).tocsr()
+    vector = seg[:, 1] - seg[:, 0]
+    image = vector.real * sx + 1j * vector.imag * sy
+    normal = (1j * image / np.abs(image))[owner]
+    # The rows R (one per second difference, on [Re w; Im w]) assembled at once from the
+    # three samples' barycentric rows (COO, duplicates summed), then M = R^T R.
+    indptr, indices, data = operator.indptr, operator.indices, operator.data
+    samples = np.stack([middle - 1, middle, middle + 1], axis=1).ravel()
+    width = indptr[samples + 1] - indptr[samples]
+    entry = np.repeat(indptr[samples] - np.cumsum(width) + width, width) + np.arange(
+        width.sum())
+    row = np.repeat(np.repeat(np.arange(middle.size), 3), width)
+    coefficient = np.repeat((scale[:, None] * np.array([1.0, -2.0, 1.0])).ravel(), width)
+    value = coefficient * data[entry]
+    rows = sp.csr_matrix(
+        (np.concatenate([value * normal.real[row], value * normal.imag[row]]),
+         (np.concatenate([row, row]), np.concatenate([indices[entry],
+                                                      indices[entry] + count]))),
+        shape=(middle.size, 2 * count))
+    matrix = (rows.T @ rows).tocsr()
     return ((matrix + matrix.T) * 0.5).tocsr()  # exactly symmetric
 
 

@@ -260,9 +260,10 @@ def retarget(
         ``lines`` and ``line_bending`` report them. The term is real linear, so it needs
         the real solve of ``boundary="sliding"``: with ``"fixed"`` no lines are used.
         ``"none"`` by default: on ``bench/lines.py`` the term brings the lines of photos
-        from 3-5 px of bending to about 1 px or less, but a line passing close to an
-        object costs that object up to 0.03 in proportion, and the call about 30 % more
-        time (the issue's targets are 0.01 and 15 %).
+        from 4-6 px of bending to about 1 px, but on its generated scenes a third of the
+        drawn lines stay over 1 px (beside and through objects), an object beside a line
+        may change up to 0.12 more in proportion, and the call takes about 20 % more time
+        (the issue's targets are 1 px, 0.01 and 15 %).
     line_min_length : float
         Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
     line_weight : float
@@ -381,7 +382,7 @@ def retarget(
     found = (found_lines.result() if found_lines is not None else
              find_segments(small, line_min_length) if use_lines else None)
     segments, line_matrix = _line_term(found, importance_small, grid, coordinates,
-                                       line_weight)
+                                       line_weight, (out_width / cols, out_height / rows))
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     try:
@@ -820,6 +821,7 @@ def _line_term(
     grid: Mesh,
     coordinates: str,
     weight: float,
+    stretch: tuple[float, float],
 ) -> tuple[NDArray[np.complex128], sp.csr_matrix | None]:
     """The segments found in the working image (:func:`retarget.lines.find_segments`)
     outside objects, in area coordinates of the mesh, and their bending term
@@ -833,7 +835,7 @@ def _line_term(
     segments = area.real * scale_x + 1j * area.imag * scale_y
     if segments.shape[0] == 0 or weight == 0:
         return segments, None
-    return segments, line_energy_matrix(grid, segments, coordinates, weight)
+    return segments, line_energy_matrix(grid, segments, coordinates, weight, stretch=stretch)
 # ------------------------------------------------------------------ handles (points)
 
 #: ``[((x, y), (x', y')), ...]``, one target coordinate possibly None.

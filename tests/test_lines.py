@@ -279,7 +279,57 @@ def test_merge_joins_collinear_pieces_only():
     (lambda: detect_lines(textured(), importance=np.zeros((3, 3))), "importance"),
     (lambda: line_energy_matrix(small_mesh("square"), [[1, 2, 3]]), "segments"),
     (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, weight=-1.0), "weight"),
+    (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, stretch=(0.0, 1.0)),
+     "stretch"),
 ])
 def test_bad_values_name_the_parameter(call, name):
     with pytest.raises(ValueError, match=rf"^{name} "):
         call()
+
+
+# ------------------------------------------------------ the plain stretch's direction
+
+
+STRETCH = (0.5, 1.0)
+
+
+def test_uneven_stretch_along_the_stretched_line_is_free_but_not_along_the_source():
+    """Vertex displacements along the image of a slanted line under the plain stretch keep
+    its image straight: the term measured across that image is zero; measured across the
+    source direction (a 60 degree line turned by 14 degrees) it charges sin^2 of the turn
+    of what the same displacement across the line costs."""
+    mesh = small_mesh("hexagon")
+    segment = np.array([[20 + 5j, 60 + 5j + 40j * np.sqrt(3)]])
+    stretched = STRETCH[0] * mesh.vertices.real + 1j * STRETCH[1] * mesh.vertices.imag
+    vector = segment[0, 1] - segment[0, 0]
+    image = STRETCH[0] * vector.real + 1j * STRETCH[1] * vector.imag
+    along = ((mesh.vertices - segment[0, 0]) * np.conj(vector / abs(vector))).real
+    uneven = stretched + image / abs(image) * 0.004 * along**2  # not affine along it
+    bent = stretched + 1j * image / abs(image) * 0.004 * along**2  # across it
+    x, y = real_vector(uneven), real_vector(bent)
+    plain = line_energy_matrix(mesh, segment, weight=1.0, stretch=STRETCH)
+    source = line_energy_matrix(mesh, segment, weight=1.0)
+    bend = float(y @ (plain @ y))
+    turn = abs(np.angle(image / vector))
+    assert bend > 0
+    assert abs(float(x @ (plain @ x))) <= 1e-12 * bend
+    assert float(x @ (source @ x)) >= 0.5 * np.sin(turn) ** 2 * bend
+    assert line_bending(mesh, uneven, segment)[0] <= 1e-9
+    assert line_bending(mesh, bent, segment)[0] > 1.0
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_with_a_stretch_still_psd_zero_on_affine_maps_same_null_space(kind):
+    mesh = small_mesh(kind)
+    matrix = line_energy_matrix(mesh, SEGMENTS, weight=5.0, stretch=(0.6, 1.2))
+    dense = matrix.toarray()
+    assert np.array_equal(dense, dense.T)
+    eigenvalues = np.linalg.eigvalsh(dense)
+    assert eigenvalues.min() >= -1e-10 * eigenvalues.max() > -np.inf
+    for seed in (0, 1):
+        x = real_vector(affine(mesh.vertices, seed))
+        scale = abs(matrix).sum(axis=1).max() * float(x @ x)
+        assert abs(float(x @ (matrix @ x))) <= 1e-12 * scale
+    q = _real_form(conformal_energy_matrix(mesh, "mean_value")).toarray()
+    top = np.linalg.eigvalsh(q).max()
+    assert np.sum(np.abs(np.linalg.eigvalsh(q + dense)) <= 1e-9 * top) == 4

@@ -118,3 +118,39 @@ def test_threads_do_not_change_the_lines(both):
     alone = run(lines_scene(), aspect="1:1", crop="none", lines="auto", threads=1)
     assert np.array_equal(alone.lines, straight.lines)
     assert np.abs(alone.deformed - straight.deformed).max() <= 1e-9 * 320
+
+
+@pytest.fixture(scope="module")
+def slanted():
+    """bench/lines.py's random scene 1 at 320 x 180: two disks, two slanted lines away
+    from them (60 and 30 degrees, crossing) and a vertical one through a disk."""
+    from conftest import bench_module
+
+    name, image, masks, drawn = next(bench_module("lines").random_scenes(320, 180, range(1, 2)))
+    assert name.startswith("#1 ata")
+    return (image, masks, drawn + (0.5 + 0.5j),
+            run(image, aspect="1:1", crop="none", lines="none"),
+            run(image, aspect="1:1", crop="none", lines="auto"))
+
+
+def test_slanted_lines_away_from_objects_stay_within_a_pixel(slanted):
+    """Measured across their image under the plain stretch: across the source direction
+    the 30 degree line kept 2.8 px, the 60 degree one 1.05 px (4.8 and 7.4 with none)."""
+    _, _, drawn, plain, straight = slanted
+    away = drawn[[0, 2]]
+    assert line_bending(plain.mesh, plain.deformed, away).min() > 4.0
+    assert line_bending(straight.mesh, straight.deformed, away).max() <= 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 17's object target is not met yet: the disk "
+                   "the vertical line crosses changes by 0.05 more in proportion")
+def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
+    from conftest import bench_module
+
+    objects = bench_module("objects")
+    image, masks, _, plain, straight = slanted
+    labels = objects.label_image(objects.Scene("slanted", image, tuple(masks)))
+    warped = [objects.warped_labels(result, labels) for result in (plain, straight)]
+    for k in range(1, len(masks) + 1):
+        before, after = (objects.proportion_change(labels == k, w == k) for w in warped)
+        assert after - before <= 0.01
