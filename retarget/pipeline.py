@@ -149,8 +149,11 @@ class RetargetResult:
         others), ``render``, ``total``. Unless ``threads=1`` the mesh is built while the
         importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
-        ``flipped_faces`` (count), ``uncovered_pixels``, ``inverted_points``,
-        ``not_converged``, ``mean_iterations``, ``max_iterations``, ``stiffening_rounds``,
+        ``flipped_faces`` (count), ``overlapping_faces`` (count of faces of positive
+        area that intersect themselves or wind around a vertex: folds the stiffening
+        does not count, see :class:`retarget.render.RenderResult`), ``uncovered_pixels``,
+        ``inverted_points``, ``not_converged``, ``mean_iterations``, ``max_iterations``,
+        ``stiffening_rounds``,
         ``floor`` (the weight floor used), ``crop`` (the fraction of the squeezed axis
         cut), ``cell``, ``faces``, ``vertices``; ``shortcut`` (``"identity"``) when the
         output has the input's size and the identity map was returned without a solve
@@ -466,6 +469,7 @@ def _rendered(
     )
     return rendered.image, {
         "flipped_faces": int(rendered.flipped_faces.size),
+        "overlapping_faces": int(rendered.overlapping_faces.size),
         "uncovered_pixels": int(rendered.uncovered_pixels),
         "inverted_points": int(rendered.inverted_points),
         "not_converged": int(rendered.not_converged),
@@ -842,8 +846,8 @@ def _identity_result(
     timings["solve"] = 0.0
     timings["render"] = time.perf_counter() - tic
     timings["total"] = time.perf_counter() - started
-    none = ("flipped_faces", "uncovered_pixels", "inverted_points", "not_converged",
-            "max_iterations", "stiffening_rounds")
+    none = ("flipped_faces", "overlapping_faces", "uncovered_pixels", "inverted_points",
+            "not_converged", "max_iterations", "stiffening_rounds")
     diagnostics = {
         "shortcut": "identity", **dict.fromkeys(none, 0), "mean_iterations": 0.0,
         "crop": 0.0, "floor": floor, "cell": float(edge), "faces": int(grid.faces.shape[0]),

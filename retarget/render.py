@@ -82,7 +82,7 @@ from __future__ import annotations
 import itertools
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -151,6 +151,11 @@ class RenderResult:
     mean_iterations, max_iterations : float, int
         Newton steps per inverted point (0 for ``triangulated`` in the compiled engine:
         the affine inverse is exact).
+    overlapping_faces : (m,) int array
+        Faces of positive signed area that may overlap others: a fold the signed area
+        does not show (the face intersects itself, or the faces around one of its
+        vertices wind twice). They are rendered, after the rest: where two faces claim
+        a pixel the later one takes it, the same in every run.
     """
 
     image: NDArray
@@ -161,6 +166,8 @@ class RenderResult:
     not_converged: int
     mean_iterations: float
     max_iterations: int
+    overlapping_faces: NDArray[np.intp] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.intp))
 
 
 def render(
@@ -527,6 +534,7 @@ def _render_compiled(
         not_converged=int(stats[:, 3].sum()),
         mean_iterations=float(stats[:, 1].sum() / inverted) if inverted else 0.0,
         max_iterations=int(stats[:, 2].max()) if inverted else 0,
+        overlapping_faces=np.flatnonzero(overlapping),
     )
 
 
@@ -637,6 +645,9 @@ def _render(
         not_converged=not_converged,
         mean_iterations=float(iterations.mean()) if iterations.size else 0.0,
         max_iterations=int(iterations.max()) if iterations.size else 0,
+        overlapping_faces=np.flatnonzero(
+            (signed_area(targets) > 0) & _overlap_suspects(faces, source_vertices[faces],
+                                                            targets)),
     )
 
 

@@ -494,6 +494,12 @@ def test_overlapping_faces_render_the_same_in_every_run():
     # one pixel of this warp took either face's colour, 116 levels apart, run to run).
     photo, mesh, deformed, shape = _overlapping_warp()
     first = render(photo, mesh, deformed, shape, threads=2)
+    assert first.overlapping_faces.size >= 2 and first.flipped_faces.size == 0
+    numpy_engine = _render_checked(photo, mesh, deformed, shape, "mean_value", "bilinear",
+                                   "fast", 5, None, 50, 2, engine="numpy")
+    np.testing.assert_array_equal(numpy_engine.overlapping_faces, first.overlapping_faces)
+    # A gentle warp overlaps nowhere.
+    assert render(photo, mesh, 0.9 * mesh.vertices + 2, shape).overlapping_faces.size == 0
     for _ in range(12):
         again = render(photo, mesh, deformed, shape, threads=2)
         np.testing.assert_array_equal(again.source_map, first.source_map)
