@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import Depends, File, Form, Request, UploadFile
 
 from retarget.importance import parse_importance_method
-from retarget.pipeline import MAX_SIDE
+from retarget.pipeline import MAX_SIDE, parse_aspect
 
 from ..jobs import JobResult
 from ..metrics import Metrics
@@ -27,7 +27,8 @@ from ..workers import WorkerPool
 __all__ = ["BoundaryForm", "CellForm", "CoordinatesForm", "ImportanceForm",
            "ImportanceMapUpload", "ImportanceModeForm", "MeshForm", "PointsForm",
            "ProtectMaskUpload", "ServiceState", "StateDep", "importance_option",
-           "read_upload", "record", "result_headers", "service_state", "wants_json"]
+           "read_upload", "record", "result_headers", "service_state", "target_option",
+           "wants_json"]
 
 # The form fields several routes take, declared once (defaults stay in each route).
 MeshForm = Annotated[MeshKind, Form(description="Kind of cells.")]
@@ -78,6 +79,40 @@ async def read_upload(upload: UploadFile | None) -> bytes | None:
 def importance_option(text: str) -> str | dict[str, float]:
     """``importance`` as the library takes it: a method name or a {cue: weight} blend."""
     return parse_importance_method(text)  # ValueError: 422 invalid-parameter
+
+
+def target_option(aspect: str | None, width: int | None, height: int | None
+                  ) -> dict[str, object]:
+    """The library's ``aspect`` or ``size`` option from the form fields.
+
+    Parameters
+    ----------
+    aspect : str or None
+        The ``aspect`` field (``16:9``, ``4/3`` or a number).
+    width, height : int or None
+        The ``width`` and ``height`` fields.
+
+    Returns
+    -------
+    option : dict
+        ``{"aspect": aspect}`` or ``{"size": (width, height)}``.
+
+    Raises
+    ------
+    ValueError
+        (422) For both or neither of ``aspect`` and the size, one side alone, or an
+        unusable aspect (the library's message, before a worker is taken).
+    """
+    if aspect is not None and (width is not None or height is not None):
+        raise ValueError("give either aspect or width and height, not both")
+    if aspect is not None:
+        parse_aspect(aspect)
+        return {"aspect": aspect}
+    if width is None and height is None:
+        raise ValueError("give aspect (e.g. 16:9) or width and height")
+    if width is None or height is None:
+        raise ValueError("width and height must be given together")
+    return {"size": (width, height)}
 
 
 def wants_json(accept: str | None) -> bool:

@@ -41,8 +41,8 @@ from .common import (
     read_upload,
     record,
     result_headers,
+    target_option,
 )
-from .retarget import _target
 
 __all__ = ["router"]
 
@@ -134,7 +134,7 @@ async def preview_image(
     job = PreviewJob(
         digest=digest.lower(), image=data, importance_map=await read_upload(importance_map),
         protect_mask=await read_upload(protect_mask), prepare=prepare,
-        target=_target(aspect, width, height), points=parse_points(points), preview=preview,
+        target=target_option(aspect, width, height), points=parse_points(points), preview=preview,
         format=format, quality=quality, cache_bytes=settings.preview_cache_bytes,
         max_pixels=settings.max_pixels, max_side=settings.max_side,
     )

@@ -9,7 +9,7 @@ from fastapi.responses import Response
 
 from retarget.crop import check_crop
 from retarget.lines import check_lines_mode
-from retarget.pipeline import MAX_SIDE, parse_aspect
+from retarget.pipeline import MAX_SIDE
 
 from ..jobs import RetargetJob, run_retarget
 from ..preview import parse_points
@@ -41,6 +41,7 @@ from .common import (
     read_upload,
     record,
     result_headers,
+    target_option,
     wants_json,
 )
 
@@ -126,7 +127,7 @@ async def retarget_image(
     handles = parse_points(points)
     if handles is not None:
         options["points"] = handles
-    options.update(_target(aspect, width, height))
+    options.update(target_option(aspect, width, height))
     as_json = wants_json(request.headers.get("accept"))
     job = RetargetJob(
         image=await image.read(),
@@ -148,16 +149,3 @@ async def retarget_image(
     headers["Vary"] = "Accept"
     return Response(content=result.body, media_type=result.media_type, headers=headers)
 
-
-def _target(aspect: str | None, width: int | None, height: int | None) -> dict[str, object]:
-    """The pipeline's ``aspect`` or ``size`` from the form; ValueError (422) if unusable."""
-    if aspect is not None and (width is not None or height is not None):
-        raise ValueError("give either aspect or width and height, not both")
-    if aspect is not None:
-        parse_aspect(aspect)  # the library's message, before a worker is taken
-        return {"aspect": aspect}
-    if width is None and height is None:
-        raise ValueError("give aspect (e.g. 16:9) or width and height")
-    if width is None or height is None:
-        raise ValueError("width and height must be given together")
-    return {"size": (width, height)}
