@@ -4,32 +4,39 @@ The solution is linear in the constraint values, so once the importance, the mes
 weights and the factorisation are made, moving a handle or changing the output size is a
 pair of triangular solves and a render. :class:`Retargeter` keeps all of it.
 
+Every update replays the fold-over stiffening of a fresh call: it runs
+:func:`retarget.pipeline._solve_without_foldovers` from the importance's weights
+(``RetargetResult.base_weights``) with a ``solve`` that reuses the factorisations held,
+so it gives the vertices of a fresh :func:`~retarget.pipeline.retarget` with the same
+handles and size, to rounding, whether or not rounds run. With ``floor="auto"`` the floor
+of the prepared size is kept across size changes (a fresh call at another size computes
+its own: pass ``floor=result.diagnostics["floor"]`` to it to compare).
+
 What changes what:
 
 - New targets of the same handles, or a new output size (the border constraints keep
   their rows, only their values scale): :meth:`ConformalSolver.solve` with new values,
-  no factorisation.
+  no factorisation, as long as the first solve folds no face over the target.
+- A stiffening round (folds over the target): the energy matrix of the stiffened
+  weights, factorised numerically (:meth:`ConformalSolver.refactor`) unless a
+  factorisation of exactly those weights is held. Up to :data:`FACTORISATIONS` are kept
+  per handle layout, the base weights' always, the others least recently used first
+  out (a drag that stiffens the same faces the same way solves with them again).
 - A handle added, removed or moved on the *source*, or an axis freed: new constraint rows,
-  so one new factorisation of the same energy matrix (no importance, no mesh).
-
-The weights are those of the prepared solve, after its fold-over stiffening
-(:func:`retarget.pipeline.retarget`), and are not stiffened again on update: an update
-is exactly the fresh :func:`~retarget.pipeline.retarget` with the same handles when the
-fresh call needs no stiffening either (``diagnostics["stiffening_rounds"] == 0``), and
-otherwise a close preview; faces that fold over on an update are counted in
-``diagnostics["folded_faces"]``. With ``floor="auto"`` the floor of the prepared size is
-kept across size changes. For the final image at full quality, call
-:func:`~retarget.pipeline.retarget` with the handles.
+  so one new factorisation of the base energy matrix (no importance, no mesh); the
+  stiffened ones of the old rows are dropped.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from collections import OrderedDict
 from typing import Any
 
 import cv2
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from retarget.constraints import (
@@ -39,12 +46,16 @@ from retarget.constraints import (
     stretched_boundary,
 )
 from retarget.energy import conformal_energy_matrix
+from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
+from retarget.lines import line_bending, line_energy_matrix
 from retarget.pipeline import (
     Handles,
     PointsLike,
     RetargetResult,
+    WeightedSolve,
     _check_image,
     _relevant_folds,
+    _solve_without_foldovers,
     check_points,
     handle_constraints,
     retarget,
@@ -59,6 +70,11 @@ __all__ = ["Retargeter"]
 MIN_PREVIEW = 16
 #: Previews at less than this scale render from a source shrunk to their scale.
 PREVIEW_SHRINK = 0.75
+#: Most factorisations kept per handle layout: the base weights' and those of stiffened
+#: weight sets met in earlier updates.
+FACTORISATIONS = 8
+#: Estimated bytes of one factorisation, relative to the energy matrix's.
+FACTORISATION_BYTES = 4
 
 
 class Retargeter:
@@ -77,8 +93,8 @@ class Retargeter:
         The other keyword options of :func:`~retarget.pipeline.retarget` (``mesh``,
         ``coordinates``, ``cell``, ``boundary``, ``importance``, ``importance_map``,
         ``protect_mask``, ``importance_mode``, ``floor``, ``gamma``, ``interpolation``,
-        ``accuracy``, ``threads``), fixed for the object's life. ``crop`` is not taken:
-        the prepared problem never crops.
+        ``accuracy``, ``threads``, ``lines``, ``line_min_length``, ``line_weight``), fixed
+        for the object's life. ``crop`` is not taken: the prepared problem never crops.
 
     Attributes
     ----------
@@ -120,23 +136,34 @@ class Retargeter:
         self.size = (int(self.result.image.shape[1]), int(self.result.image.shape[0]))
         self._handles = check_points(points, (cols, rows), self.size)
         mesh = self.result.mesh
-        self._matrix = conformal_energy_matrix(mesh, self._coordinates, self.result.weights)
+        self._base_weights = self.result.base_weights
+        self._matrix = conformal_energy_matrix(mesh, self._coordinates, self._base_weights)
+        # The line-bending term of the prepared call (the pipeline's, from its segments).
+        line_weight = options.get("line_weight", DEFAULT_LINE_WEIGHT)
+        self._line_matrix = (line_energy_matrix(mesh, self.result.lines, self._coordinates,
+                                                line_weight)
+                             if self.result.lines.shape[0] and line_weight != 0 else None)
         self._frame_size: tuple[int, int] | None = None
         self._frame: Constraints | None = None
-        self._solver: ConformalSolver | None = None
+        self._constraints: Constraints | None = None
+        # Factorisations of the current layout by the bytes of their weights, LRU order.
+        self._factors: OrderedDict[bytes, tuple[ConformalSolver, sp.csr_matrix]] = (
+            OrderedDict())
         self._layout: tuple | None = None
         self._shrunk: tuple[tuple[int, int], NDArray] | None = None
-        self._solver_for(self._handles, self.size)
+        self._constraints_for(self._handles, self.size)
 
     @property
     def nbytes(self) -> int:
-        """Approximate memory held, in bytes: the source, the prepared result's arrays,
-        the energy matrix and (an estimate) four times that for the factorisation."""
+        """Approximate memory held at most, in bytes: the source, the prepared result's
+        arrays, and :data:`FACTORISATIONS` energy matrices with (an estimate)
+        :data:`FACTORISATION_BYTES` times that for each factorisation."""
         result = self.result
         arrays = (self._source, result.image, result.importance, result.mesh.vertices,
-                  result.mesh.faces, result.deformed, result.weights)
+                  result.mesh.faces, result.deformed, result.weights, self._base_weights)
         matrix = self._matrix.data.nbytes + self._matrix.indices.nbytes
-        return int(sum(a.nbytes for a in arrays) + 5 * matrix)
+        return int(sum(a.nbytes for a in arrays)
+                   + FACTORISATIONS * (1 + FACTORISATION_BYTES) * matrix)
 
     @property
     def coordinates(self) -> str:
@@ -179,9 +206,13 @@ class Retargeter:
         -------
         result : RetargetResult
             ``image`` at the preview or full size; ``deformed`` in output area
-            coordinates of ``size``; ``timings`` ``solve`` (with a factorisation only
-            when the handles' rows changed), ``render``, ``total``; ``diagnostics``
-            ``refactored`` (bool), ``folded_faces``, ``flipped_faces``,
+            coordinates of ``size``, and ``weights`` and ``energy``, as a fresh
+            :func:`~retarget.pipeline.retarget` with these handles gives them;
+            ``timings`` ``solve`` (with the stiffening rounds and their factorisations),
+            ``render``, ``total``; ``diagnostics`` ``stiffening_rounds``,
+            ``factorisations`` (made by this update: a new one for new rows, a numeric
+            refactorisation for each stiffened weight set not held), ``refactored``
+            (``factorisations > 0``), ``held_factorisations``, ``folded_faces``, ``flipped_faces``,
             ``uncovered_pixels``, ``preview_scale``.
 
         Raises
@@ -201,7 +232,7 @@ class Retargeter:
                              f"got {preview!r}")
         handles = self._handles if points is None else check_points(
             points, (cols, rows), out_size)
-        solver, refactored = self._solver_for(handles, out_size)
+        factorisations = int(self._constraints_for(handles, out_size))
         frame = self._frame
         targets, row_values = frame.targets, frame.row_values
         if handles is not None:
@@ -211,7 +242,18 @@ class Retargeter:
             free_y = np.isnan(handles.target_y[~both])
             row_values = np.concatenate([row_values, np.where(
                 free_y, handles.target_x[~both], handles.target_y[~both])])
-        deformed = solver.solve(targets, frame.coordinate_values, row_values)
+        made = [factorisations]
+        mesh = self.result.mesh
+        try:
+            deformed, weights, matrix, rounds = _solve_without_foldovers(
+                mesh, self._coordinates, self._base_weights, self._constraints,
+                float(out_size[0]), float(out_size[1]), self._line_matrix,
+                solve=self._held_solve((targets, frame.coordinate_values, row_values), made),
+            )
+        except ValueError as error:
+            if handles is None:
+                raise
+            raise ValueError(f"points contradict each other or the border: {error}") from None
         self._handles, self.size = handles, out_size
         solved = time.perf_counter()
 
@@ -220,7 +262,6 @@ class Retargeter:
         shown = (max(2, round(out_width * scale)), max(2, round(out_height * scale)))
         sx, sy = shown[0] / out_width, shown[1] / out_height
         half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
-        mesh = self.result.mesh
         source, (fx, fy) = self._source_for(scale)
         rendered = render(
             source, dataclasses.replace(
@@ -231,7 +272,10 @@ class Retargeter:
         finished = time.perf_counter()
         folded = _relevant_folds(deformed[mesh.faces], float(out_width), float(out_height))
         diagnostics = {
-            "refactored": refactored,
+            "stiffening_rounds": rounds,
+            "factorisations": made[0],
+            "refactored": made[0] > 0,
+            "held_factorisations": len(self._factors),
             "folded_faces": int(folded.sum()),
             "flipped_faces": int(rendered.flipped_faces.size),
             "uncovered_pixels": int(rendered.uncovered_pixels),
@@ -239,9 +283,12 @@ class Retargeter:
             "faces": int(mesh.faces.shape[0]),
             "vertices": int(mesh.vertices.shape[0]),
         }
+        lines = self.result.lines
         return dataclasses.replace(
-            self.result, image=rendered.image, deformed=deformed,
-            energy=float(np.real(np.vdot(deformed, self._matrix @ deformed))),
+            self.result, image=rendered.image, deformed=deformed, weights=weights,
+            energy=float(np.real(np.vdot(deformed, matrix @ deformed))),
+            line_bending=(line_bending(mesh, deformed, lines, self._coordinates)
+                          if lines.shape[0] else self.result.line_bending),
             timings={"solve": solved - started, "render": finished - solved,
                      "total": finished - started},
             diagnostics=diagnostics, crop_window=(0.0, 0.0, float(out_width),
@@ -266,10 +313,12 @@ class Retargeter:
             self._shrunk = (size, cv2.resize(self._source, size, interpolation=cv2.INTER_AREA))
         return self._shrunk[1], (size[0] / cols, size[1] / rows)
 
-    def _solver_for(
-        self, handles: Handles | None, out_size: tuple[int, int]
-    ) -> tuple[ConformalSolver, bool]:
-        """The solver for these handles' rows (reused when only values changed)."""
+    def _constraints_for(self, handles: Handles | None, out_size: tuple[int, int]) -> bool:
+        """Make the constraints of these handles current; True if that factorised anew.
+
+        The frame (border) is rebuilt for a new size, its rows unchanged. New handle rows
+        drop the held factorisations and factorise the base energy matrix under them.
+        """
         if out_size != self._frame_size:
             width, height = float(out_size[0]), float(out_size[1])
             mesh = self.result.mesh
@@ -281,17 +330,50 @@ class Retargeter:
         layout = (() if handles is None else (
             handles.sources.tobytes(), np.isnan(handles.target_x).tobytes(),
             np.isnan(handles.target_y).tobytes()))
-        if self._solver is not None and layout == self._layout:
-            return self._solver, False
+        if self._factors and layout == self._layout:
+            return False
         constraints = self._frame
         if handles is not None:
             constraints = combine_constraints(
                 constraints, handle_constraints(self.result.mesh, handles, self._coordinates))
         try:
-            solver = ConformalSolver(self._matrix, constraints)
+            solver = ConformalSolver(self._matrix, constraints, extra=self._line_matrix)
         except ValueError as error:
             if handles is None:
                 raise
             raise ValueError(f"points contradict each other or the border: {error}") from None
-        self._solver, self._layout = solver, layout
-        return solver, True
+        self._factors.clear()
+        self._factors[self._base_weights.tobytes()] = (solver, self._matrix)
+        self._constraints, self._layout = constraints, layout
+        return True
+
+    def _held_solve(self, values: tuple[NDArray, NDArray, NDArray], made: list[int]
+                    ) -> WeightedSolve:
+        """The ``solve`` of :func:`~retarget.pipeline._solve_without_foldovers` for these
+        constraint values (targets, coordinate values, row values): a held factorisation
+        of the weights if there is one, else the least recently used stiffened one
+        refactorised numerically (or a new solver while fewer than
+        :data:`FACTORISATIONS` are held). ``made[0]`` counts the factorisations."""
+        base = self._base_weights.tobytes()
+
+        def solve(weights: NDArray[np.float64]
+                  ) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
+            key = weights.tobytes()
+            held = self._factors.get(key)
+            if held is None:
+                matrix = conformal_energy_matrix(self.result.mesh, self._coordinates,
+                                                 weights)
+                stiffened = [k for k in self._factors if k != base]
+                if len(self._factors) < FACTORISATIONS or not stiffened:
+                    solver = ConformalSolver(matrix, self._constraints,
+                                             extra=self._line_matrix)
+                else:  # out before a failed refactorisation could leave it broken
+                    solver, _ = self._factors.pop(stiffened[0])
+                    solver.refactor(matrix)
+                made[0] += 1
+                held = self._factors[key] = (solver, matrix)
+            self._factors.move_to_end(key)
+            solver, matrix = held
+            return solver.solve(*values), matrix
+
+        return solve

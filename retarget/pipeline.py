@@ -23,6 +23,7 @@ import dataclasses
 import math
 import re
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -131,6 +132,10 @@ class RetargetResult:
         Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``).
     weights : (F,) float array
         The per-face energy weights used.
+    base_weights : (F,) float array
+        The weights from the importance, before the fold-over stiffening: ``weights``
+        differs from them after ``diagnostics["stiffening_rounds"]`` rounds
+        (:class:`~retarget.interactive.Retargeter` replays the rounds from them).
     energy : float
         Weighted conformal energy ``w* C w`` of the deformation (of the window, when
         cropped).
@@ -175,6 +180,7 @@ class RetargetResult:
     importance_lost: float = 0.0
     lines: NDArray[np.complex128] = field(default_factory=lambda: np.zeros((0, 2), complex))
     line_bending: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    base_weights: NDArray[np.float64] | None = None
 
 
 def retarget(
@@ -384,6 +390,7 @@ def retarget(
                                        line_weight)
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
+    base_weights = weights
     try:
         deformed, weights, matrix, rounds = _solve_without_foldovers(
             grid, coordinates, weights, constraints, float(out_width), float(out_height),
@@ -441,7 +448,7 @@ def retarget(
         image=rendered.image, importance=importance_small, mesh=grid, deformed=deformed,
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
         crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
-        lines=segments, line_bending=bending,
+        lines=segments, line_bending=bending, base_weights=base_weights,
     )
 
 
@@ -462,6 +469,50 @@ FOLDOVER_MAX_WEIGHT = 16.0
 #: Exponents t of the fallback blend ``w^(1 - t) * mean(w)^t`` towards uniform weights.
 FOLDOVER_BLENDS = (0.25, 0.5, 0.75, 1.0)
 
+#: ``solve(weights) -> (deformed, matrix)``: the minimiser for these face weights under
+#: the problem's constraints, and the energy matrix of the weights.
+WeightedSolve = Callable[[NDArray[np.float64]], tuple[NDArray[np.complex128], sp.csr_matrix]]
+
+
+def _refactoring_solve(
+    grid: Mesh,
+    coordinates: str,
+    constraints: Constraints,
+    line_matrix: sp.csr_matrix | None = None,
+) -> WeightedSolve:
+    """The default ``solve`` of :func:`_solve_without_foldovers`: one solver, factorised on
+    the first call and refactorised numerically on the next ones.
+
+    New weights keep the energy's sparsity pattern, so after the first call the solver's
+    ordering and symbolic analysis stay (:meth:`ConformalSolver.refactor`).
+
+    Parameters
+    ----------
+    grid : Mesh
+    coordinates : str
+        Barycentric family of the energy.
+    constraints : Constraints
+    line_matrix : (2V, 2V) real sparse matrix, optional
+        The line-bending term (the solver's ``extra``).
+
+    Returns
+    -------
+    solve : callable
+        ``solve(weights) -> (deformed, matrix)``.
+    """
+    solver: ConformalSolver | None = None
+
+    def solve(weights: NDArray[np.float64]) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
+        nonlocal solver
+        matrix = conformal_energy_matrix(grid, coordinates, weights)
+        if solver is None:
+            solver = ConformalSolver(matrix, constraints, extra=line_matrix)
+        else:
+            solver.refactor(matrix)
+        return solver.solve(), matrix
+
+    return solve
+
 
 def _solve_without_foldovers(
     grid: Mesh,
@@ -471,6 +522,7 @@ def _solve_without_foldovers(
     target_width: float,
     target_height: float,
     line_matrix: sp.csr_matrix | None = None,
+    solve: WeightedSolve | None = None,
 ) -> tuple[NDArray[np.complex128], NDArray[np.float64], sp.csr_matrix, int]:
     """Solve; while deformed faces over the target fold over, stiffen them and retry.
 
@@ -507,6 +559,12 @@ def _solve_without_foldovers(
 
     Every round keeps the sparsity pattern, so the solver refactorises numerically only.
 
+    ``solve(weights) -> (deformed, matrix)`` makes every solve of the sequence: by default
+    :func:`_refactoring_solve` of ``constraints`` and ``line_matrix`` (which serve only
+    it); :class:`~retarget.interactive.Retargeter` passes one that reuses the
+    factorisations it holds and solves for new constraint values, so an update runs
+    exactly the rounds of a fresh call.
+
     Returns
     -------
     deformed, weights, matrix, rounds
@@ -518,7 +576,8 @@ def _solve_without_foldovers(
     ceiling = FOLDOVER_MAX_WEIGHT * float(weights.max())
     weights = weights.copy()
     rounds = 0
-    solver: ConformalSolver | None = None
+    if solve is None:
+        solve = _refactoring_solve(grid, coordinates, constraints, line_matrix)
     # Area of each face under the plain stretch, and the coordinate across the squeeze.
     stretch = (target_width / grid.width) * (target_height / grid.height)
     plain_area = stretch * signed_area(grid.vertices[faces])
@@ -527,15 +586,7 @@ def _solve_without_foldovers(
         centres.real)
 
     def attempt(trial: NDArray[np.float64]):
-        # New weights keep the energy's sparsity pattern: after the first round the
-        # solver refactorises numerically only (its ordering and symbolic analysis stay).
-        nonlocal solver
-        matrix = conformal_energy_matrix(grid, coordinates, trial)
-        if solver is None:
-            solver = ConformalSolver(matrix, constraints, extra=line_matrix)
-        else:
-            solver.refactor(matrix)
-        deformed = solver.solve()
+        deformed, matrix = solve(trial)
         return deformed, matrix, _relevant_folds(deformed[faces], target_width, target_height)
 
     deformed, matrix, folded = attempt(weights)
@@ -810,7 +861,7 @@ def _identity_result(
     return RetargetResult(
         image=image, importance=importance, mesh=grid, deformed=grid.vertices.copy(),
         weights=weights, energy=0.0, timings=timings, diagnostics=diagnostics,
-        crop_window=(0.0, 0.0, float(grid.width), float(grid.height)),
+        crop_window=(0.0, 0.0, float(grid.width), float(grid.height)), base_weights=weights,
     )
 
 

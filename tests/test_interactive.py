@@ -8,6 +8,7 @@ from skimage import data
 from retarget import Retargeter, interactive
 from retarget.constraints import point_constraints
 from retarget.pipeline import MAX_POINTS, retarget
+from retarget.solve import ConformalSolver
 
 SIZE = (100, 128)  # 128 x 128 -> 100 x 128
 OPTIONS = dict(floor=0.2)
@@ -174,3 +175,84 @@ def test_retargeter_refuses_crop_and_bad_preview(photo):
         editor.update(preview=3)
     with pytest.raises(ValueError, match="size"):
         editor.update(size=(1, 128))
+
+
+class FactorisationCount:
+    """Counts ConformalSolver constructions and numeric refactorisations."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.new = self.refactor = 0
+        init, refactor = ConformalSolver.__init__, ConformalSolver.refactor
+
+        def counted_init(solver, *args, **kwargs):
+            self.new += 1
+            init(solver, *args, **kwargs)
+
+        def counted_refactor(solver, *args, **kwargs):
+            self.refactor += 1
+            refactor(solver, *args, **kwargs)
+
+        monkeypatch.setattr(ConformalSolver, "__init__", counted_init)
+        monkeypatch.setattr(ConformalSolver, "refactor", counted_refactor)
+
+
+def assert_same_as_fresh(updated, fresh) -> None:
+    assert updated.diagnostics["stiffening_rounds"] == fresh.diagnostics["stiffening_rounds"]
+    np.testing.assert_allclose(updated.deformed, fresh.deformed, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(updated.weights, fresh.weights)
+    assert updated.energy == pytest.approx(fresh.energy, rel=1e-9)
+
+
+@pytest.mark.parametrize(("size", "target", "options"), [
+    ((72, 128), (30, 70), {}),                      # local stiffening
+    ((128, 72), (40, 60), {}),                      # and then the blends
+    ((72, 128), (30, 70), {"boundary": "fixed"}),   # the complex (SuperLU) solver
+    ((72, 128), (30, 70), {"lines": "auto"}),       # a line-bending term in the solve
+])
+def test_update_replays_the_stiffening_of_a_fresh_retarget(photo, size, target, options):
+    editor = Retargeter(photo, size=size, **options)
+    assert editor.result.diagnostics["stiffening_rounds"] > 0
+    (x, y) = target
+    # The prepared problem had no handle: new rows, then the rounds of these targets.
+    for moved_to in ((x, y), (x - 4.0, y + 3.0), (x + 6.5, y - 2.25)):
+        moved = [((64, 64), moved_to)]
+        updated = editor.update(moved)
+        fresh = retarget(photo, size=size, points=moved, crop="none", **options)
+        assert fresh.diagnostics["stiffening_rounds"] > 0
+        assert_same_as_fresh(updated, fresh)
+        assert updated.diagnostics["refactored"]
+        if options.get("lines"):
+            assert fresh.lines.shape[0] > 0
+            np.testing.assert_allclose(updated.line_bending, fresh.line_bending, atol=1e-9)
+
+
+def test_an_update_without_rounds_factorises_nothing(photo, monkeypatch):
+    editor = Retargeter(photo, size=SIZE, points=[((64, 64), (70, 60))], **OPTIONS)
+    counted = FactorisationCount(monkeypatch)
+    updated = editor.update([((64, 64), (75, 62))])
+    assert (counted.new, counted.refactor) == (0, 0)
+    assert updated.diagnostics["stiffening_rounds"] == 0
+    assert updated.diagnostics["factorisations"] == 0 and not updated.diagnostics["refactored"]
+    fresh = retarget(photo, size=SIZE, points=[((64, 64), (75, 62))], crop="none", **OPTIONS)
+    assert_same_as_fresh(updated, fresh)
+
+
+def test_stiffened_factorisations_are_held_and_recycled(photo, monkeypatch):
+    size, source = (72, 128), (64, 64)
+    editor = Retargeter(photo, size=size, points=[(source, (30, 70))])
+    rounds = editor.update([(source, (31, 70))]).diagnostics["stiffening_rounds"]
+    assert 0 < rounds < interactive.FACTORISATIONS  # the base and every round held
+    counted = FactorisationCount(monkeypatch)
+    again = editor.update([(source, (31, 70))])  # the same stiffening: all held
+    assert again.diagnostics["stiffening_rounds"] == rounds
+    assert (counted.new, counted.refactor, again.diagnostics["factorisations"]) == (0, 0, 0)
+    new = refactored = 0
+    for k in range(3):  # other weights: new solvers up to the bound, then refactorised
+        moved = [(source, (26.5 + 2 * k, 73.0 - k))]
+        before = (counted.new, counted.refactor)
+        updated = editor.update(moved)
+        new, refactored = new + counted.new - before[0], refactored + counted.refactor - before[1]
+        assert updated.diagnostics["factorisations"] > 0
+        assert updated.diagnostics["held_factorisations"] <= interactive.FACTORISATIONS
+        assert_same_as_fresh(updated, retarget(photo, size=size, points=moved, crop="none"))
+    assert new == interactive.FACTORISATIONS - 1 - rounds and refactored > 0
