@@ -166,3 +166,55 @@ def test_editor_handle_drag_brush_slider(browser: Any, live_server: LiveServer, 
     finally:
         page.close()
     assert not errors, errors
+
+
+#: Installed in the page: the answer to the first preview request sent after it reaches
+#: the editor only once a later answer has been shown (or after 30 s): the stale one.
+DELAY_FIRST_ANSWER = """() => {
+  const original = window.fetch;
+  let delayed = false;
+  window.fetch = async (url, options) => {
+    const first = String(url).includes("/retarget/preview") && !delayed;
+    if (first) delayed = true;  // the first request sent, whenever its answer comes
+    const answer = await original(url, options);
+    if (first) {
+      const shown = window.__editor.stats.shown, began = performance.now();
+      await new Promise((done) => {
+        const check = () => (window.__editor.stats.shown > shown
+          || performance.now() - began > 30000 ? done() : setTimeout(check, 10));
+        check();
+      });
+    }
+    return answer;
+  };
+}"""
+
+
+def test_a_late_answer_is_dropped_not_shown_after_a_newer_one(
+        browser: Any, live_server: LiveServer, tmp_path: Path) -> None:  # noqa: F811
+    from skimage import data
+
+    path = tmp_path / "small.png"
+    path.write_bytes(encode_image(data.astronaut()[::2, ::2], "png"))
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        page.set_input_files("#file", str(path))
+        page.click("#edit-start")
+        settle(page, timeout=90_000)
+        page.mouse.click(*canvas_point(page, "#edit-input", 256.25, 256.25, 512))
+        before = settle(page)
+        start = before["handles"][0]["dst"][0]
+        page.evaluate(DELAY_FIRST_ANSWER)
+        page.focus("#edit-output")
+        page.keyboard.press("ArrowRight")  # its answer comes back last
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function(f"() => window.__editor.seq - 2 === {before['seq']}")
+        after = settle(page)
+        assert after["stats"]["dropped"] == before["stats"]["dropped"] + 1
+        assert after["stats"]["shown"] == before["stats"]["shown"] + 1
+        assert after["seq"] == before["seq"] + 2
+        # What is shown is the newer answer: the handle two steps on, not one.
+        assert after["last"]["handles"][0][0] == pytest.approx(start + 2, abs=1e-3)
+    finally:
+        page.close()
