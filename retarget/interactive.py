@@ -138,11 +138,10 @@ class Retargeter:
         mesh = self.result.mesh
         self._base_weights = self.result.base_weights
         self._matrix = conformal_energy_matrix(mesh, self._coordinates, self._base_weights)
-        # The line-bending term of the prepared call (the pipeline's, from its segments).
-        line_weight = options.get("line_weight", DEFAULT_LINE_WEIGHT)
-        self._line_matrix = (line_energy_matrix(mesh, self.result.lines, self._coordinates,
-                                                line_weight)
-                             if self.result.lines.shape[0] and line_weight != 0 else None)
+        # The line-bending term of the prepared call (the pipeline's, from its segments);
+        # it depends on the output size through the plain stretch (_constraints_for).
+        self._line_weight = float(options.get("line_weight", DEFAULT_LINE_WEIGHT))
+        self._line_matrix = self._line_term(self.size)
         self._frame_size: tuple[int, int] | None = None
         self._frame: Constraints | None = None
         self._constraints: Constraints | None = None
@@ -313,6 +312,15 @@ class Retargeter:
             self._shrunk = (size, cv2.resize(self._source, size, interpolation=cv2.INTER_AREA))
         return self._shrunk[1], (size[0] / cols, size[1] / rows)
 
+    def _line_term(self, out_size: tuple[int, int]) -> sp.csr_matrix | None:
+        """The prepared call's line-bending term for an output of ``out_size``."""
+        mesh = self.result.mesh
+        if not self.result.lines.shape[0] or self._line_weight == 0:
+            return None
+        stretch = (out_size[0] / mesh.width, out_size[1] / mesh.height)
+        return line_energy_matrix(mesh, self.result.lines, self._coordinates,
+                                  self._line_weight, stretch=stretch)
+
     def _constraints_for(self, handles: Handles | None, out_size: tuple[int, int]) -> bool:
         """Make the constraints of these handles current; True if that factorised anew.
 
@@ -325,6 +333,11 @@ class Retargeter:
             self._frame = (sliding_border(mesh, width, height, self._coordinates)
                            if self._boundary == "sliding" else
                            stretched_boundary(mesh, width, height))
+            if self._line_matrix is not None and self._frame_size is not None:
+                # The bending term measures across each line's plainly stretched
+                # direction: a new size is a new matrix, factorised afresh.
+                self._line_matrix = self._line_term(out_size)
+                self._factors.clear()
             self._frame_size = out_size
         # The rows depend on the handles' sources and on which axes are pinned only.
         layout = (() if handles is None else (

@@ -256,3 +256,16 @@ def test_stiffened_factorisations_are_held_and_recycled(photo, monkeypatch):
         assert updated.diagnostics["held_factorisations"] <= interactive.FACTORISATIONS
         assert_same_as_fresh(updated, retarget(photo, size=size, points=moved, crop="none"))
     assert new == interactive.FACTORISATIONS - 1 - rounds and refactored > 0
+
+
+def test_update_to_a_new_size_rebuilds_the_line_term(photo):
+    # The bending term measures across each line's plainly stretched direction, so a new
+    # output size is a new energy: the update must equal a fresh call at that size.
+    options = {"lines": "auto", "floor": 0.05}
+    editor = Retargeter(photo, size=(72, 128), **options)
+    assert editor.result.lines.shape[0] > 0
+    moved = [((64, 64), (50, 60))]
+    for size in ((96, 128), (72, 128)):
+        updated = editor.update(moved, size=size)
+        fresh = retarget(photo, size=size, points=moved, crop="none", **options)
+        assert_same_as_fresh(updated, fresh)
