@@ -72,6 +72,13 @@ def case(image: np.ndarray, runs: int, options: dict) -> None:
     for step in steps:
         editor.update(handles(float(step)), preview=512)
     per_second = steps.size / (time.perf_counter() - drag_start)
+    # The page's drag: draft frames (no fold-over rounds), then the release, exact.
+    drafts, draft_folds = [], []
+    for step in steps:
+        result = editor.update(handles(float(step)), preview=512, draft=True)
+        drafts.append(result.timings["total"])
+        draft_folds.append(result.diagnostics["folded_faces"])
+    release = editor.update(handles(float(steps[-1])), preview=512)
     added = []
     for k in range(runs):
         tic = time.perf_counter()
@@ -99,6 +106,11 @@ def case(image: np.ndarray, runs: int, options: dict) -> None:
           f"factorisations per update: median {statistics.median(made)}, "
           f"none in {made.count(0)} of {len(made)}")
     print(f"max |update - fresh| over {len(fresh)} drag steps = {difference:.2e} px")
+    print(f"draft frames at 512 px preview: {statistics.median(drafts) * 1e3:.1f} ms "
+          f"({1 / statistics.median(drafts):.1f} per second), folded faces median "
+          f"{statistics.median(draft_folds)}, max {max(draft_folds)}; the exact release "
+          f"{release.timings['total'] * 1e3:.1f} ms with "
+          f"{release.diagnostics['stiffening_rounds']} rounds")
 
 
 def main() -> None:

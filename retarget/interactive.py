@@ -186,6 +186,7 @@ class Retargeter:
         size: tuple[int, int] | None = None,
         aspect: float | str | None = None,
         preview: int | None = None,
+        draft: bool = False,
     ) -> RetargetResult:
         """Re-solve for new handles and/or a new output size, and render.
 
@@ -200,6 +201,12 @@ class Retargeter:
         preview : int, optional
             Render at most this many pixels on the longer side (the solve stays at
             ``size``: ``deformed`` and the handles are in full-size coordinates).
+        draft : bool
+            Skip the fold-over stiffening: one solve with the factorisation of the weights
+            the last update ended with (no factorisation unless the handles' rows
+            changed), for the frames of a drag. It may differ from a fresh call where the
+            fold-over rounds would change the weights (``folded_faces`` says where folds
+            remain); the default replays the rounds exactly.
 
         Returns
         -------
@@ -212,7 +219,7 @@ class Retargeter:
             ``factorisations`` (made by this update: a new one for new rows, a numeric
             refactorisation for each stiffened weight set not held), ``refactored``
             (``factorisations > 0``), ``held_factorisations``, ``folded_faces``, ``flipped_faces``,
-            ``uncovered_pixels``, ``preview_scale``.
+            ``uncovered_pixels``, ``preview_scale``, ``draft``.
 
         Raises
         ------
@@ -225,6 +232,8 @@ class Retargeter:
             out_size = self.size
         else:
             out_size = target_size(cols, rows, aspect=aspect, size=size)
+        if not isinstance(draft, bool | np.bool_):
+            raise ValueError(f"draft must be True or False, got {draft!r}")
         if preview is not None and (isinstance(preview, bool) or not isinstance(
                 preview, int | np.integer) or preview < MIN_PREVIEW):
             raise ValueError(f"preview must be an integer of at least {MIN_PREVIEW} pixels, "
@@ -243,12 +252,20 @@ class Retargeter:
                 free_y, handles.target_x[~both], handles.target_y[~both])])
         made = [factorisations]
         mesh = self.result.mesh
+        values = (targets, frame.coordinate_values, row_values)
         try:
-            deformed, weights, matrix, rounds = _solve_without_foldovers(
-                mesh, self._coordinates, self._base_weights, self._constraints,
-                float(out_size[0]), float(out_size[1]), self._line_matrix,
-                solve=self._held_solve((targets, frame.coordinate_values, row_values), made),
-            )
+            if draft:
+                # The weights the last update ended with: the most recently used held
+                # factorisation (the base one after new rows).
+                weights = np.frombuffer(next(reversed(self._factors)), dtype=np.float64).copy()
+                deformed, matrix = self._held_solve(values, made)(weights)
+                rounds = 0
+            else:
+                deformed, weights, matrix, rounds = _solve_without_foldovers(
+                    mesh, self._coordinates, self._base_weights, self._constraints,
+                    float(out_size[0]), float(out_size[1]), self._line_matrix,
+                    solve=self._held_solve(values, made),
+                )
         except ValueError as error:
             if handles is None:
                 raise
@@ -279,6 +296,7 @@ class Retargeter:
             "flipped_faces": int(rendered.flipped_faces.size),
             "uncovered_pixels": int(rendered.uncovered_pixels),
             "preview_scale": (sx, sy),
+            "draft": bool(draft),
             "faces": int(mesh.faces.shape[0]),
             "vertices": int(mesh.vertices.shape[0]),
         }

@@ -65,6 +65,7 @@ class PreviewJob:
     target: dict[str, Any] = field(default_factory=dict)  # aspect or size
     points: list | None = None
     preview: int | None = 512
+    draft: bool = False  # no fold-over rounds (a frame of a drag)
     resent: bool = False  # the image is the server's copy, not the client's upload
     format: str = "jpeg"
     quality: int = 80
@@ -222,7 +223,7 @@ def run_preview(job: PreviewJob) -> JobResult:
     editor, lock = entry
     with lock:  # one update at a time per problem (thread workers share the cache)
         result = editor.update(job.points if job.points is not None else [],
-                               **job.target, preview=job.preview)
+                               **job.target, preview=job.preview, draft=job.draft)
         handles = editor.handles
     timings["solve"] = result.timings["solve"]
     timings["render"] = result.timings["render"]
@@ -251,6 +252,8 @@ def run_preview(job: PreviewJob) -> JobResult:
         "image_base64": base64.b64encode(encoded).decode("ascii"),
         "handles": landed,
         "folded_faces": int(result.diagnostics["folded_faces"]),
+        "draft": bool(result.diagnostics["draft"]),
+        "stiffening_rounds": int(result.diagnostics["stiffening_rounds"]),
         "mesh": {
             "faces": editor.mesh.faces.tolist(),
             "vertices": _points(editor.mesh.vertices - half),

@@ -269,3 +269,29 @@ def test_update_to_a_new_size_rebuilds_the_line_term(photo):
         updated = editor.update(moved, size=size)
         fresh = retarget(photo, size=size, points=moved, crop="none", **options)
         assert_same_as_fresh(updated, fresh)
+
+
+def test_draft_updates_solve_once_with_the_weights_the_last_update_ended_with(
+        photo, monkeypatch):
+    size, handle = (72, 128), (64, 64)
+    editor = Retargeter(photo, size=size)
+    exact = editor.update([(handle, (30, 70))])
+    assert exact.diagnostics["stiffening_rounds"] > 0  # the weights were stiffened
+    count = FactorisationCount(monkeypatch)
+    # The same targets as a draft: the held stiffened factorisation, the same map.
+    same = editor.update([(handle, (30, 70))], draft=True)
+    assert same.diagnostics["draft"] and same.diagnostics["stiffening_rounds"] == 0
+    np.testing.assert_array_equal(same.weights, exact.weights)
+    np.testing.assert_allclose(same.deformed, exact.deformed, rtol=0, atol=1e-9)
+    # Moved a little: still no factorisation, and the handle is met exactly.
+    moved = editor.update([(handle, (32.5, 68.0))], draft=True)
+    assert (count.new, count.refactor) == (0, 0)
+    assert moved.diagnostics["factorisations"] == 0
+    np.testing.assert_array_equal(moved.weights, exact.weights)
+    assert image_of(moved, handle) == pytest.approx(32.5 + 68.0j, abs=1e-9)
+    # Released: the exact update replays the rounds and equals a fresh call.
+    final = editor.update([(handle, (32.5, 68.0))])
+    fresh = retarget(photo, size=size, points=[(handle, (32.5, 68.0))], crop="none")
+    assert_same_as_fresh(final, fresh)
+    with pytest.raises(ValueError, match="draft"):
+        editor.update(draft="yes")

@@ -113,6 +113,10 @@ def test_editor_handle_drag_brush_slider(browser: Any, live_server: LiveServer, 
         assert dragged["last"]["handles"][0] == [pytest.approx(target[0], abs=1e-3),
                                                  pytest.approx(target[1], abs=1e-3)]
         assert dragged["last"]["image_base64"] != before_drag
+        # Frames of the drag are drafts (no fold-over rounds); the release is solved
+        # exactly, and that answer is the one shown last.
+        assert dragged["stats"].get("drafts", 0) >= 1
+        assert not dragged["last"]["draft"]
         stats = dragged["stats"]
         updates = stats["shown"] - shown_before
         hits = stats.get("hit", 0) - hits_before

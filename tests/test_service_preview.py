@@ -91,6 +91,29 @@ def test_preview_miss_then_prepare_then_hit(client, png):
     assert wachspress["handles"] == [pytest.approx([50.0, 60.0], abs=1e-3)]
 
 
+def test_draft_frames_skip_the_rounds_and_the_release_replays_them(client, png, photo):
+    # A strong squeeze that needs fold-over rounds: a draft frame solves once with the
+    # weights the last answer ended with; the frame without draft equals the library's
+    # fresh call with the same handle.
+    digest = hashlib.sha256(png).hexdigest()
+    narrow = {"width": "56", "height": "128"}
+    first = preview(client, digest, [[[64, 64], [30, 70]]], png, **narrow).json()
+    assert first["stiffening_rounds"] > 0 and not first["draft"]
+    points = [[[64, 64], [33.0, 67.5]]]
+    drafted = preview(client, digest, points, draft="true", **narrow).json()
+    assert drafted["draft"] and drafted["stiffening_rounds"] == 0
+    assert drafted["handles"] == [pytest.approx([33.0, 67.5], abs=1e-3)]
+    released = preview(client, digest, points, **narrow).json()
+    assert not released["draft"]
+    fresh = retarget(photo, size=(56, 128), points=points, crop="none")
+    assert released["stiffening_rounds"] == fresh.diagnostics["stiffening_rounds"]
+    served = np.array(released["mesh"]["deformed"])
+    # (the answer rounds positions to 1e-4 px)
+    np.testing.assert_allclose(served[:, 0] + 1j * served[:, 1], fresh.deformed - 0.5 - 0.5j,
+                               atol=1e-4)
+    assert preview(client, digest, points, draft="maybe", **narrow).status_code == 422
+
+
 def test_preview_without_digest_hashes_the_upload_and_checks_a_given_one(client, png):
     answer = client.post("/retarget/preview", data={**SIZE, "preview": "32"},
                          files={"image": ("photo.png", png)})

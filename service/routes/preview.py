@@ -99,6 +99,10 @@ async def preview_image(
                                        description="Output height.")] = None,
     preview: Annotated[int, Form(ge=16, le=4096, description=(
         "Longer side of the rendered preview, in pixels (the solve is at full size)."))] = 512,
+    draft: Annotated[bool, Form(description=(
+        "A frame of a drag: one solve with the weights the last answer ended with, "
+        "without the fold-over rounds (fast; folds may remain, see folded_faces). "
+        "Send the last position again without it when the drag ends."))] = False,
     mesh: MeshForm = DEFAULT_MESH,
     coordinates: CoordinatesForm = (
         DEFAULT_COORDINATES),
@@ -134,7 +138,8 @@ async def preview_image(
     job = PreviewJob(
         digest=digest.lower(), image=data, importance_map=await read_upload(importance_map),
         protect_mask=await read_upload(protect_mask), prepare=prepare,
-        target=target_option(aspect, width, height), points=parse_points(points), preview=preview,
+        target=target_option(aspect, width, height), points=parse_points(points),
+        preview=preview, draft=draft,
         format=format, quality=quality, cache_bytes=settings.preview_cache_bytes,
         max_pixels=settings.max_pixels, max_side=settings.max_side,
     )

@@ -134,6 +134,9 @@
     body.append("height", String(state.outHeight));
     body.append("points", pointsJSON());
     body.append("preview", String(PREVIEW_SIDE));
+    // While a handle is dragged, frames skip the fold-over rounds; the release sends
+    // the last position again, solved exactly.
+    body.append("draft", state.dragging >= 0 ? "true" : "false");
     body.append("mesh", $("mesh").value);
     body.append("importance", $("importance").value);
     const masks = await maskBlobs();
@@ -172,6 +175,7 @@
       if (seq < state.shownSeq) { state.stats.dropped += 1; return; }  // a newer one is shown
       state.shownSeq = seq;
       state.stats[reply.cache] = (state.stats[reply.cache] || 0) + 1;
+      if (reply.draft) state.stats.drafts = (state.stats.drafts || 0) + 1;
       state.stats.shown += 1;
       state.stats.latencies.push(performance.now() - began);
       state.digest = reply.digest;
@@ -363,7 +367,11 @@
     moveHandle(state.dragging, x * state.outWidth / output.width - 0.5,
                y * state.outHeight / output.height - 0.5);
   });
-  output.addEventListener("pointerup", () => { state.dragging = -1; });
+  output.addEventListener("pointerup", () => {
+    if (state.dragging < 0) return;
+    state.dragging = -1;
+    schedule();  // the exact solve of where the handle was dropped
+  });
   output.addEventListener("keydown", (event) => {
     const steps = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] };
     const step = steps[event.key];
