@@ -46,6 +46,7 @@ from retarget.constraints import (
     stretched_boundary,
 )
 from retarget.energy import conformal_energy_matrix
+from retarget.importance import DEFAULT_GAMMA, squeeze_floor
 from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
 from retarget.lines import line_bending, line_energy_matrix
 from retarget.pipeline import (
@@ -56,6 +57,7 @@ from retarget.pipeline import (
     _check_image,
     _relevant_folds,
     _solve_without_foldovers,
+    base_face_weights,
     check_points,
     handle_constraints,
     retarget,
@@ -138,6 +140,11 @@ class Retargeter:
         mesh = self.result.mesh
         self._base_weights = self.result.base_weights
         self._matrix = conformal_energy_matrix(mesh, self._coordinates, self._base_weights)
+        # floor="auto" depends on the output size (squeeze_floor): the base weights are
+        # rebuilt for a new size, as a fresh call at that size would build them.
+        self._floor_option = options.get("floor", "auto")
+        self._gamma = float(options.get("gamma", DEFAULT_GAMMA))
+        self._floor = float(self.result.diagnostics["floor"])
         # The line-bending term of the prepared call (the pipeline's, from its segments);
         # it depends on the output size through the plain stretch (_constraints_for).
         self._line_weight = float(options.get("line_weight", DEFAULT_LINE_WEIGHT))
@@ -159,7 +166,8 @@ class Retargeter:
         :data:`FACTORISATION_BYTES` times that for each factorisation."""
         result = self.result
         arrays = (self._source, result.image, result.importance, result.mesh.vertices,
-                  result.mesh.faces, result.deformed, result.weights, self._base_weights)
+                  result.mesh.faces, result.deformed, result.weights, self._base_weights,
+                  result.face_importance, result.face_protection)
         matrix = self._matrix.data.nbytes + self._matrix.indices.nbytes
         return int(sum(a.nbytes for a in arrays)
                    + FACTORISATIONS * (1 + FACTORISATION_BYTES) * matrix)
@@ -240,6 +248,7 @@ class Retargeter:
                              f"got {preview!r}")
         handles = self._handles if points is None else check_points(
             points, (cols, rows), out_size)
+        self._reweight_for(out_size)
         factorisations = int(self._constraints_for(handles, out_size))
         frame = self._frame
         targets, row_values = frame.targets, frame.row_values
@@ -297,6 +306,7 @@ class Retargeter:
             "uncovered_pixels": int(rendered.uncovered_pixels),
             "preview_scale": (sx, sy),
             "draft": bool(draft),
+            "floor": self._floor,
             "faces": int(mesh.faces.shape[0]),
             "vertices": int(mesh.vertices.shape[0]),
         }
@@ -329,6 +339,23 @@ class Retargeter:
         if self._shrunk is None or self._shrunk[0] != size:
             self._shrunk = (size, cv2.resize(self._source, size, interpolation=cv2.INTER_AREA))
         return self._shrunk[1], (size[0] / cols, size[1] / rows)
+
+    def _reweight_for(self, out_size: tuple[int, int]) -> None:
+        """With ``floor="auto"``, the base weights of this output size (dropping the held
+        factorisations when the floor changes)."""
+        if self._floor_option != "auto":
+            return
+        rows, cols = self._source.shape[:2]
+        floor = squeeze_floor(out_size[0] / cols, out_size[1] / rows)
+        if floor == self._floor:
+            return
+        result = self.result
+        self._base_weights = base_face_weights(
+            result.mesh, result.face_importance, result.face_protection, floor, self._gamma)
+        self._matrix = conformal_energy_matrix(result.mesh, self._coordinates,
+                                               self._base_weights)
+        self._floor = floor
+        self._factors.clear()
 
     def _line_term(self, out_size: tuple[int, int]) -> sp.csr_matrix | None:
         """The prepared call's line-bending term for an output of ``out_size``."""

@@ -88,6 +88,7 @@ __all__ = [
     "MAX_SIDE",
     "Handles",
     "RetargetResult",
+    "base_face_weights",
     "check_points",
     "default_cell",
     "handle_constraints",
@@ -137,6 +138,9 @@ class RetargetResult:
         The weights from the importance, before the fold-over stiffening: ``weights``
         differs from them after ``diagnostics["stiffening_rounds"]`` rounds
         (:class:`~retarget.interactive.Retargeter` replays the rounds from them).
+    face_importance, face_protection : (F,) float arrays
+        What ``base_weights`` come from (:func:`base_face_weights`): each face's mean
+        importance (over the map dilated by half a cell) and its mean protection.
     energy : float
         Weighted conformal energy ``w* C w`` of the deformation (of the window, when
         cropped).
@@ -185,6 +189,38 @@ class RetargetResult:
     lines: NDArray[np.complex128] = field(default_factory=lambda: np.zeros((0, 2), complex))
     line_bending: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     base_weights: NDArray[np.float64] | None = None
+    face_importance: NDArray[np.float64] | None = None
+    face_protection: NDArray[np.float64] | None = None
+
+
+def base_face_weights(
+    mesh: Mesh,
+    face_importance: NDArray[np.float64],
+    face_protection: NDArray[np.float64],
+    floor: float,
+    gamma: float,
+) -> NDArray[np.float64]:
+    """The energy weight of every face before fold-over stiffening.
+
+    ``floor + (1 - floor) importance^gamma`` (:func:`~retarget.importance.face_weights`),
+    times the part of the face inside the image, times up to
+    :data:`~retarget.importance.PROTECT_WEIGHT` where it is protected.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    face_importance, face_protection : (F,) float arrays in [0, 1]
+    floor, gamma : float
+        As :func:`retarget`.
+
+    Returns
+    -------
+    weights : (F,) float array
+    """
+    weights = face_weights(face_importance, floor=floor, gamma=gamma) * mesh.inside_fraction
+    if face_protection.any():
+        weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * face_protection
+    return weights
 
 
 def retarget(
@@ -378,15 +414,16 @@ def retarget(
     cell_pixels = edge * map_shape[1] / cols
     peak = dilated_by_cell(importance_small, cell_pixels, FACE_DILATION)
     per_face = mean_importance_per_face(grid, peak, pixel_faces)
-    weights = face_weights(per_face, floor=floor, gamma=gamma) * grid.inside_fraction
     protected = np.zeros(grid.faces.shape[0])
     if layers.protected.any():
         protected = mean_importance_per_face(grid, layers.protected, pixel_faces)
-        weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * protected
+    weights = base_face_weights(grid, per_face, protected, floor, gamma)
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
     if (out_width, out_height) == (cols, rows) and handles is None:
-        return _identity_result(source, grid, importance_small, weights, edge, float(floor),
-                                timings, started, interpolation, accuracy)
+        return dataclasses.replace(
+            _identity_result(source, grid, importance_small, weights, edge, float(floor),
+                             timings, started, interpolation, accuracy),
+            face_importance=per_face, face_protection=protected)
 
     tic = time.perf_counter()
     found = (found_lines.result() if found_lines is not None else
@@ -448,6 +485,7 @@ def retarget(
         weights=weights, energy=energy, timings=timings, diagnostics=diagnostics,
         crop_window=(0.0, 0.0, float(out_width), float(out_height)), importance_lost=0.0,
         lines=segments, line_bending=bending, base_weights=base_weights,
+        face_importance=per_face, face_protection=protected,
     )
 
 

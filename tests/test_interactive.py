@@ -295,3 +295,22 @@ def test_draft_updates_solve_once_with_the_weights_the_last_update_ended_with(
     assert_same_as_fresh(final, fresh)
     with pytest.raises(ValueError, match="draft"):
         editor.update(draft="yes")
+
+
+@pytest.mark.parametrize("protect", [False, True])
+def test_update_to_a_new_size_uses_the_floor_of_that_size(photo, protect):
+    # floor="auto" depends on the squeeze: after a size change the update equals a fresh
+    # call at that size (the aspect slider's preview then matches the download).
+    mask = np.zeros(photo.shape[:2], np.uint8)
+    mask[20:60, 30:90] = 255
+    options = {"protect_mask": mask} if protect else {}
+    editor = Retargeter(photo, size=(120, 128), **options)
+    moved = [((64, 64), (60, 60))]
+    floors = set()
+    for size in ((100, 128), (64, 128), (120, 128)):
+        updated = editor.update(moved, size=size)
+        fresh = retarget(photo, size=size, points=moved, crop="none", **options)
+        assert updated.diagnostics["floor"] == fresh.diagnostics["floor"]
+        floors.add(fresh.diagnostics["floor"])
+        assert_same_as_fresh(updated, fresh)
+    assert len(floors) == 3  # three squeezes, three floors
