@@ -8,15 +8,20 @@ Every update replays the fold-over stiffening of a fresh call: it runs
 :func:`retarget.pipeline._solve_without_foldovers` from the importance's weights
 (``RetargetResult.base_weights``) with a ``solve`` that reuses the factorisations held,
 so it gives the vertices of a fresh :func:`~retarget.pipeline.retarget` with the same
-handles and size, to rounding, whether or not rounds run. With ``floor="auto"`` the floor
-of the prepared size is kept across size changes (a fresh call at another size computes
-its own: pass ``floor=result.diagnostics["floor"]`` to it to compare).
+handles and size, to rounding, whether or not rounds run. With ``floor="auto"`` a new
+size brings its own floor, as in a fresh call: the base weights are rebuilt from the
+faces' importance (:func:`~retarget.pipeline.base_face_weights`) and factorised anew
+when it changes (it is 0.005 for every squeeze beyond about 1.32). A *draft* update
+(``draft=True``, the frames of a drag) skips the rounds: one solve with the weights the
+last update ended with.
 
 What changes what:
 
-- New targets of the same handles, or a new output size (the border constraints keep
-  their rows, only their values scale): :meth:`ConformalSolver.solve` with new values,
-  no factorisation, as long as the first solve folds no face over the target.
+- New targets of the same handles, or a new output size of the same floor (the border
+  constraints keep their rows, only their values scale; with ``lines="auto"`` the
+  bending term follows the size, a new factorisation): :meth:`ConformalSolver.solve`
+  with new values, no factorisation, as long as the first solve folds no face over the
+  target.
 - A stiffening round (folds over the target): the energy matrix of the stiffened
   weights, factorised numerically (:meth:`ConformalSolver.refactor`) unless a
   factorisation of exactly those weights is held. Up to :data:`FACTORISATIONS` are kept
