@@ -28,17 +28,12 @@ import argparse
 import math
 import pathlib
 import statistics
-import sys
 import time
 import warnings
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from skimage import data
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
 from objects import (
     Scene,
     _compose,
@@ -49,6 +44,7 @@ from objects import (
     proportion_change,
     warped_labels,
 )
+from skimage import data
 
 from retarget import retarget
 from retarget.lines import line_bending

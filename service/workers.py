@@ -320,6 +320,8 @@ class WorkerPool:
                 raise WorkerLost("the worker pool is shut down")
             worker = self._workers[index]
             try:
+                if _process_exited(worker):  # before its executor noticed (under load, 0.5 s)
+                    raise BrokenExecutor("the worker process exited while idle")
                 future = worker.submit(fn, job)
             except BrokenExecutor:  # it died while idle: a fresh one, the job not counted
                 self._replace_broken(index, worker)
@@ -335,6 +337,12 @@ class WorkerPool:
                     raise WorkerLost(f"a worker stopped during the job: {exc}") from exc
                 runs_left -= 1
                 logger.warning("worker %d died during a job; running it again", index)
+
+
+def _process_exited(worker: Executor) -> bool:
+    """Whether a process worker's process has exited (its executor may not know yet)."""
+    processes = getattr(worker, "_processes", None) or {}
+    return any(not process.is_alive() for process in list(processes.values()))
 
 
 def _log_replaced(index: int, tic: float, started: Future[Any]) -> None:

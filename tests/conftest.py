@@ -221,5 +221,13 @@ def bench_module(name: str) -> types.ModuleType:
     spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
+    # The scripts import each other by name (as when run from bench/): bench/ is on the
+    # path while one loads, and only then, or its service.py would shadow the service
+    # package in the worker processes the service tests spawn (they inherit sys.path).
+    folder = str(ROOT / "bench")
+    sys.path.insert(0, folder)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(folder)
     return module

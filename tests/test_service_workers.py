@@ -124,7 +124,7 @@ def test_pool_a_killed_worker_fails_or_retries_only_its_job(tmp_path: Path) -> N
 
             # a worker dying while idle costs no job, even without retries
             os.kill(again, signal.SIGKILL)
-            await asyncio.sleep(0.5)  # its executor has seen it die
+            await asyncio.sleep(0.5)  # it has exited (its executor may not know yet)
             pool.retries = 0
             results = await asyncio.gather(*(
                 pool.run(pid_then_sleep, (str(tmp_path), f"idle{n}", 0.0), timeout=60)
