@@ -503,6 +503,19 @@ def test_overlapping_faces_render_the_same_in_every_run():
     for _ in range(12):
         again = render(photo, mesh, deformed, shape, threads=2)
         np.testing.assert_array_equal(again.source_map, first.source_map)
+    # Nor on the number of threads (one thread takes the faces in mesh order, two
+    # interleaved).
+    alone = render(photo, mesh, deformed, shape, threads=1)
+    np.testing.assert_array_equal(alone.source_map, first.source_map)
+
+
+def test_the_render_does_not_depend_on_the_threads(pipeline_solve):
+    image, mesh, deformed, shape = pipeline_solve
+    one = render(image, mesh, deformed, shape, threads=1)
+    two = render(image, mesh, deformed, shape, threads=2)
+    np.testing.assert_array_equal(one.source_map, two.source_map)
+    np.testing.assert_array_equal(one.image, two.image)
+    assert one.inverted_points == two.inverted_points
 
 
 def test_disjoint_groups_partition_the_chosen_faces(mesh):
