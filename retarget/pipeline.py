@@ -726,6 +726,8 @@ def _cropped(
                                margin)
         if window is None or (mode == "auto" and window[1] > LOST_LIMIT):
             continue
+        if LOST_WEIGHT * window[1] + CUT_WEIGHT * float(cut) >= best_score:
+            continue  # its warp scores at least 0: this window cannot win, not solved
         start = round(window[0] * length / map_length)
         stop = min(length, start + round((1 - cut) * length))
         part = (slice(None), slice(start, stop)) if axis == 0 else (slice(start, stop),)

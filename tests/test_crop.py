@@ -4,12 +4,18 @@ and the crop parameter at the library's boundary."""
 import dataclasses
 import warnings
 
+import cv2
 import numpy as np
 import pytest
 from conftest import bench_module
+from skimage import data
 
+import retarget.pipeline as pipeline
 from retarget import retarget
 from retarget.crop import (
+    CUT_WEIGHT,
+    LOST_LIMIT,
+    LOST_WEIGHT,
     SHRINK_TOLERANCE,
     SHRINK_WEIGHT,
     check_crop,
@@ -138,8 +144,6 @@ def test_good_crop_values(given, meant):
 def test_only_the_window_kept_is_rendered(monkeypatch):
     # The candidate windows are solved and scored, not rendered; the window kept is
     # rendered once, and its image is the render of its own mesh and solution.
-    import retarget.pipeline as pipeline
-
     width, height = objects.input_shape("16:9", 320)
     scene = next(s for s in objects.scenes(width, height) if s.name == "disk/brick")
     calls = []
@@ -159,3 +163,52 @@ def test_only_the_window_kept_is_rendered(monkeypatch):
     direct = render(scene.image[:, start:stop], mesh, result.deformed - half,
                     result.image.shape[:2])
     np.testing.assert_array_equal(direct.image, result.image)
+
+
+def test_windows_that_cannot_beat_the_warp_are_not_solved(monkeypatch):
+    # A window's score is at least LOST_WEIGHT * lost + CUT_WEIGHT * cut (its warp scores
+    # >= 0). Where that bound is not below the warp alone's score the window is skipped:
+    # every window solved had a bound below the best score so far, and the choice is the
+    # one the scores make.
+    image = cv2.resize(data.chelsea(), (400, 300), interpolation=cv2.INTER_AREA)
+    height, width = image.shape[:2]
+    windows, solved, scores = [], [], []
+    real_window, real_score, real_retarget = (pipeline.source_window, pipeline.warp_score,
+                                              pipeline.retarget)
+
+    def window_spy(profile, solid, length, margin):
+        found = real_window(profile, solid, length, margin)
+        windows.append(found)
+        return found
+
+    def score_spy(*args, **kwargs):
+        scores.append(real_score(*args, **kwargs))
+        return scores[-1]
+
+    def retarget_spy(*args, **kwargs):
+        if kwargs.get("importance_mode") == "replace" and kwargs.get("crop") == "none":
+            solved.append(len(windows) - 1)  # the window just chosen
+        return real_retarget(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "source_window", window_spy)
+    monkeypatch.setattr(pipeline, "warp_score", score_spy)
+    monkeypatch.setattr(pipeline, "retarget", retarget_spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = pipeline.retarget(image, aspect="1:1", crop="auto")
+    out_height, out_width = result.image.shape[:2]
+    assert out_height == height  # the width is cut: the scale is 1
+    cuts = cut_fractions("auto", float(width), float(out_width))
+    assert len(windows) == len(cuts) > 0
+    best = scores[0]
+    for index, (window, cut) in enumerate(zip(windows, cuts, strict=True)):
+        if window is None:
+            continue
+        bound = LOST_WEIGHT * window[1] + CUT_WEIGHT * float(cut)
+        assert (index in solved) == (bound < best)
+        if index in solved:
+            best = min(best, scores[1 + solved.index(index)] + bound)
+    assert solved, "the scene should try at least one window"
+    assert any(window is not None and window[1] <= LOST_LIMIT and index not in solved
+               for index, window in enumerate(windows)), "and skip one by the bound"
+    assert (result.diagnostics["crop"] > 0) == (best < scores[0])
