@@ -213,8 +213,9 @@ def run_retarget(job: RetargetJob) -> JobResult:
         "image_base64": base64.b64encode(encoded).decode("ascii"),
         "energy": _finite(result.energy),
         "timings": {name: round(seconds * 1000.0, 3) for name, seconds in timings.items()},
-        "diagnostics": {name: _finite(value) for name, value in result.diagnostics.items()
-                        if isinstance(value, int | float)},
+        "diagnostics": {name: value if isinstance(value, str) else _finite(value)
+                        for name, value in result.diagnostics.items()
+                        if isinstance(value, int | float | str)},
         "crop_window": [float(v) for v in result.crop_window],
         "importance_lost": float(result.importance_lost),
         "lines": [[float(p.real), float(p.imag), float(q.real), float(q.imag), float(bend)]

@@ -143,7 +143,10 @@ class RetargetJSON(BaseModel):
         ..., description="Milliseconds per stage of the job: decode, importance, mesh, "
         "solve, render, pipeline (the library call), encode and work (all of the job). The "
         "wait for a worker is in the Server-Timing and X-Retarget-Timings headers (queue).")
-    diagnostics: dict[str, float | None] = Field(..., description="The library's diagnostics.")
+    diagnostics: dict[str, float | str | None] = Field(
+        ..., description="The library's diagnostics: counts and measures, and `shortcut` "
+        "(\"identity\") when the output has the input's size and the image came back "
+        "unsolved and unrendered.")
     crop_window: list[float] = Field(
         ..., min_length=4, max_length=4,
         description="The output's rectangle (x0, y0, x1, y1) in output coordinates before "

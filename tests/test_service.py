@@ -115,6 +115,22 @@ def test_retarget_png_equals_the_library_result(client: TestClient, photo_png: b
     assert "render;dur=" in response.headers["server-timing"]
 
 
+def test_json_diagnostics_say_when_the_identity_shortcut_answered(
+        client: TestClient, photo_png: bytes, photo: np.ndarray) -> None:
+    def diagnostics(width: int, height: int) -> dict[str, Any]:
+        response = client.post("/retarget", files={"image": ("a.png", photo_png)},
+                               data={"width": str(width), "height": str(height)},
+                               headers={"Accept": "application/json"})
+        assert response.status_code == 200, response.text
+        return RetargetJSON.model_validate(response.json()).diagnostics
+
+    same = diagnostics(*photo.shape[1::-1])  # the input's size: no solve, no render
+    assert same["shortcut"] == "identity" and same["stiffening_rounds"] == 0
+    squeezed = diagnostics(150, 192)
+    assert "shortcut" not in squeezed and squeezed["faces"] > 0
+    assert "overlapping_faces" in squeezed
+
+
 def test_retarget_json_variant(client: TestClient, photo_png: bytes) -> None:
     response = client.post("/retarget", files={"image": ("a.png", photo_png)},
                            data={"width": "160", "height": "120", "mesh": "square"},
