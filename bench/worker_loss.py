@@ -27,10 +27,9 @@ import time
 import urllib.request
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "bench"))
+from warmup import body_for  # the same multipart body
 
-from warmup import body_for  # noqa: E402  (the same multipart body)
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def children(pid: int) -> list[int]:

@@ -10,12 +10,10 @@ from typing import TYPE_CHECKING, Any
 import httpx
 import numpy as np
 import pytest
-from starlette.testclient import TestClient
+from test_service import post, running_client
 
 from retarget.cli import main
 from retarget.imageio import decode_image, encode_image, write_image
-from service.app import create_app
-from service.settings import Settings
 
 if TYPE_CHECKING:
     from conftest import LiveServer
@@ -32,14 +30,13 @@ def scene(width: int = 320, height: int = 180) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def client() -> Any:
-    with TestClient(create_app(Settings(pool="thread", workers=1, queue_size=4))) as test:
+    with running_client() as test:
         yield test
 
 
-def post(client: Any, fields: dict[str, str]) -> Any:
-    return client.post("/retarget", files={"image": ("scene.png", encode_image(scene(), "png"),
-                                                     "image/png")},
-                       data=fields, headers={"Accept": "application/json"})
+def post_json(client: Any, fields: dict[str, str]) -> Any:
+    return post(client, encode_image(scene(), "png"), fields,
+                headers={"Accept": "application/json"})
 
 
 @pytest.mark.parametrize("bad", ["0.7", "-0.1", "sideways", "nan"])
@@ -62,17 +59,17 @@ def test_cli_crop_values_give_the_target_size(tmp_path: Path, crop: str) -> None
 
 @pytest.mark.parametrize("bad", ["0.51", "-1", "some"])
 def test_service_refuses_a_bad_crop_with_422(client: Any, bad: str) -> None:
-    answer = post(client, {"aspect": "9:16", "crop": bad})
+    answer = post_json(client, {"aspect": "9:16", "crop": bad})
     assert answer.status_code == 422
     assert answer.headers["content-type"].startswith("application/problem+json")
     assert "crop" in answer.json()["detail"]
 
 
 def test_service_reports_the_window(client: Any) -> None:
-    warp = post(client, {"aspect": "9:16", "crop": "none"}).json()
+    warp = post_json(client, {"aspect": "9:16", "crop": "none"}).json()
     assert warp["crop_window"] == [0.0, 0.0, 101.0, 180.0]
     assert warp["importance_lost"] == 0.0 and warp["diagnostics"]["crop"] == 0.0
-    cut = post(client, {"aspect": "9:16", "crop": "0.5"}).json()
+    cut = post_json(client, {"aspect": "9:16", "crop": "0.5"}).json()
     x0, y0, x1, y1 = cut["crop_window"]
     assert (y0, y1) == (0.0, 180.0) and x1 - x0 == pytest.approx(101.0)
     assert 0 <= cut["importance_lost"] < 0.1

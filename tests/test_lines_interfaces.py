@@ -12,14 +12,12 @@ from typing import TYPE_CHECKING, Any
 import httpx
 import numpy as np
 import pytest
-from starlette.testclient import TestClient
 from test_pipeline_lines import lines_scene
+from test_service import post, running_client
 
 from retarget.cli import main
 from retarget.cli.options import RetargetOptions, add_retarget_arguments
 from retarget.imageio import decode_image, encode_image, write_image
-from service.app import create_app
-from service.settings import Settings
 
 if TYPE_CHECKING:
     from conftest import LiveServer
@@ -27,15 +25,13 @@ if TYPE_CHECKING:
 
 @pytest.fixture(scope="module")
 def client() -> Any:
-    with TestClient(create_app(Settings(pool="thread", workers=1, queue_size=4))) as test:
+    with running_client() as test:
         yield test
 
 
-def post(client: Any, fields: dict[str, str]) -> Any:
-    return client.post("/retarget", files={"image": ("scene.png",
-                                                     encode_image(lines_scene(), "png"),
-                                                     "image/png")},
-                       data=fields, headers={"Accept": "application/json"})
+def post_json(client: Any, fields: dict[str, str]) -> Any:
+    return post(client, encode_image(lines_scene(), "png"), fields,
+                headers={"Accept": "application/json"})
 
 
 @pytest.mark.parametrize("bad", ["yes", "", "straight", "0.5"])
@@ -69,16 +65,16 @@ def test_cli_options_carry_lines_to_the_library_and_the_service() -> None:
 
 @pytest.mark.parametrize("bad", ["yes", "Auto ", "1"])
 def test_service_refuses_a_bad_lines_value_with_422(client: Any, bad: str) -> None:
-    answer = post(client, {"aspect": "1:1", "lines": bad})
+    answer = post_json(client, {"aspect": "1:1", "lines": bad})
     assert answer.status_code == 422
     assert answer.headers["content-type"].startswith("application/problem+json")
     assert "lines" in answer.json()["detail"]
 
 
 def test_service_reports_the_segments_and_their_bending(client: Any) -> None:
-    plain = post(client, {"aspect": "1:1", "crop": "none"}).json()
+    plain = post_json(client, {"aspect": "1:1", "crop": "none"}).json()
     assert plain["lines"] == []
-    body = post(client, {"aspect": "1:1", "crop": "none", "lines": "auto"}).json()
+    body = post_json(client, {"aspect": "1:1", "crop": "none", "lines": "auto"}).json()
     assert len(body["lines"]) >= 3
     segments = np.array(body["lines"])
     assert segments.shape[1] == 5

@@ -70,12 +70,13 @@ def photo_png(photo: np.ndarray) -> bytes:
 
 
 def post(client: TestClient, data: bytes, fields: dict[str, str] | None = None,
-         path: str = "/retarget", **files: bytes) -> Any:
+         path: str = "/retarget", *, headers: dict[str, str] | None = None,
+         **files: bytes) -> Any:
     uploads = {"image": ("upload", data, "application/octet-stream")}
     uploads.update({name: (name, value, "application/octet-stream")
                     for name, value in files.items()})
     return client.post(path, files=uploads, data=fields if fields is not None else
-                       {"aspect": "16:9"})
+                       {"aspect": "16:9"}, headers=headers)
 
 
 def sample(client: TestClient, name: str, **labels: str) -> float | None:

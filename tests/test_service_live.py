@@ -22,6 +22,7 @@ import cv2
 import httpx2 as httpx
 import numpy as np
 import pytest
+from conftest import bench_module
 
 from retarget.imageio import decode_image, encode_image
 from retarget.pipeline import retarget, target_size
@@ -31,6 +32,8 @@ from service.schemas import RetargetJSON
 if TYPE_CHECKING:
     from conftest import LiveServer
 
+#: The worker-process helpers (/proc) of bench/worker_loss.py.
+WORKER_LOSS = bench_module("worker_loss")
 pytestmark = pytest.mark.slow
 
 
@@ -259,23 +262,6 @@ def test_timeout_504(timeout_server: LiveServer, astronaut: np.ndarray) -> None:
     assert 'reason="timeout"' in timeout_server.metrics()
 
 
-def _pool_children(pid: int) -> list[int]:
-    """Pids of the multiprocessing workers whose parent is ``pid`` (Linux /proc)."""
-    children = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmdline = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid and b"spawn_main" in cmdline:
-            children.append(int(entry.name))
-    return children
-
-
 def _alive(pid: int) -> bool:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -291,7 +277,7 @@ def test_worker_processes_end_with_the_server(server_logs: Path, how: str) -> No
 
     server = start_server(server_logs, f"lifetime-{how}", {"RETARGET_WORKERS": "1"})
     try:
-        workers = _pool_children(server.process.pid)
+        workers = WORKER_LOSS.children(server.process.pid)
         assert workers, "the process pool has no worker"
         if how == "terminate":  # uvicorn's graceful shutdown stops the pool
             server.process.terminate()

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import httpx2 as httpx
 import numpy as np
 import pytest
+from conftest import bench_module
 from prometheus_client.parser import text_string_to_metric_families
 
 from retarget.imageio import encode_image
@@ -30,6 +31,8 @@ from service.workers import WorkerPool
 if TYPE_CHECKING:
     from conftest import LiveServer
 
+#: The worker-process helpers (/proc) of bench/worker_loss.py.
+WORKER_LOSS = bench_module("worker_loss")
 needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 
 
@@ -140,28 +143,6 @@ def test_pool_a_killed_worker_fails_or_retries_only_its_job(tmp_path: Path) -> N
 # --------------------------------------------------------------------------------- live
 
 
-def _pool_children(pid: int) -> list[int]:
-    """Pids of the multiprocessing workers whose parent is ``pid`` (Linux /proc)."""
-    children = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmdline = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
-            children.append(int(entry.name))
-    return children
-
-
-def _cpu_ticks(pid: int) -> int:
-    """User + system CPU ticks of ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return int(fields[11]) + int(fields[12])
-
-
 def _sample(server: LiveServer, name: str) -> float:
     for family in text_string_to_metric_families(server.metrics()):
         for sample in family.samples:
@@ -203,7 +184,7 @@ def test_live_sigkill_during_a_burst_loses_no_request(two_worker_server: LiveSer
                               data=fields, timeout=60)
         return response, time.monotonic()
 
-    workers = _pool_children(server.process.pid)
+    workers = WORKER_LOSS.children(server.process.pid)
     assert len(workers) == 2, workers
     with ThreadPoolExecutor(3) as threads:
         answers = [threads.submit(call, n) for n in range(3)]
@@ -211,9 +192,9 @@ def test_live_sigkill_during_a_burst_loses_no_request(two_worker_server: LiveSer
         while _sample(server, "retarget_jobs_in_flight") < 3:
             assert time.monotonic() < deadline, "the burst did not arrive"
             time.sleep(0.02)
-        before = {pid: _cpu_ticks(pid) for pid in workers}
+        before = {pid: WORKER_LOSS.cpu_ticks(pid) for pid in workers}
         time.sleep(0.3)
-        busy = [pid for pid in workers if _cpu_ticks(pid) > before[pid]]
+        busy = [pid for pid in workers if WORKER_LOSS.cpu_ticks(pid) > before[pid]]
         assert busy, "no worker is computing: make the jobs longer"
         os.kill(busy[0], signal.SIGKILL)
         killed = time.monotonic()
@@ -231,8 +212,8 @@ def test_live_sigkill_during_a_burst_loses_no_request(two_worker_server: LiveSer
     assert "died during a job; running it again" in log, log
     print(f"answers {[round(done - killed, 2) for _, done in results]} s after the kill")
     deadline = time.monotonic() + 30  # the replacement warms up, the pool is whole again
-    while len(_pool_children(server.process.pid)) != 2 or "replaced, warm in" not in log:
+    while len(WORKER_LOSS.children(server.process.pid)) != 2 or "replaced, warm in" not in log:
         assert time.monotonic() < deadline, log
         time.sleep(0.1)
         log = server.log.read_text()
-    assert busy[0] not in _pool_children(server.process.pid)
+    assert busy[0] not in WORKER_LOSS.children(server.process.pid)
