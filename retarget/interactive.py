@@ -61,6 +61,7 @@ from retarget.pipeline import (
     WeightedSolve,
     _check_image,
     _relevant_folds,
+    _rendered,
     _solve_without_foldovers,
     base_face_weights,
     check_points,
@@ -68,7 +69,6 @@ from retarget.pipeline import (
     retarget,
     target_size,
 )
-from retarget.render import render
 from retarget.solve import ConformalSolver
 
 __all__ = ["Retargeter"]
@@ -137,8 +137,8 @@ class Retargeter:
                                crop="none", **options)
         self._coordinates = options.get("coordinates", "mean_value")
         self._boundary = options.get("boundary", "sliding")
-        self._render_options = {key: options[key] for key in
-                                ("interpolation", "accuracy", "threads") if key in options}
+        self._render_options = (options.get("interpolation", "bilinear"),
+                                options.get("accuracy", "fast"), options.get("threads"))
         rows, cols = self._source.shape[:2]
         self.size = (int(self.result.image.shape[1]), int(self.result.image.shape[0]))
         self._handles = check_points(points, (cols, rows), self.size)
@@ -231,8 +231,10 @@ class Retargeter:
             ``render``, ``total``; ``diagnostics`` ``stiffening_rounds``,
             ``factorisations`` (made by this update: a new one for new rows, a numeric
             refactorisation for each stiffened weight set not held), ``refactored``
-            (``factorisations > 0``), ``held_factorisations``, ``folded_faces``, ``flipped_faces``,
-            ``uncovered_pixels``, ``preview_scale``, ``draft``.
+            (``factorisations > 0``), ``held_factorisations``, ``folded_faces``, the
+            render's (``flipped_faces``, ``overlapping_faces``, ``uncovered_pixels`` ...,
+            as :func:`~retarget.pipeline.retarget` gives them), ``preview_scale``,
+            ``draft``, ``floor``.
 
         Raises
         ------
@@ -291,13 +293,12 @@ class Retargeter:
         scale = 1.0 if preview is None else min(1.0, preview / max(out_width, out_height))
         shown = (max(2, round(out_width * scale)), max(2, round(out_height * scale)))
         sx, sy = shown[0] / out_width, shown[1] / out_height
-        half = 0.5 + 0.5j  # area coordinates -> pixel-centre coordinates
         source, (fx, fy) = self._source_for(scale)
-        rendered = render(
+        image, rendered = _rendered(
             source, dataclasses.replace(
-                mesh, vertices=fx * mesh.vertices.real + 1j * fy * mesh.vertices.imag - half),
-            sx * deformed.real + 1j * sy * deformed.imag - half, (shown[1], shown[0]),
-            self._coordinates, **self._render_options,
+                mesh, vertices=fx * mesh.vertices.real + 1j * fy * mesh.vertices.imag),
+            sx * deformed.real + 1j * sy * deformed.imag, shown, self._coordinates,
+            *self._render_options,
         )
         finished = time.perf_counter()
         folded = _relevant_folds(deformed[mesh.faces], float(out_width), float(out_height))
@@ -307,8 +308,7 @@ class Retargeter:
             "refactored": made[0] > 0,
             "held_factorisations": len(self._factors),
             "folded_faces": int(folded.sum()),
-            "flipped_faces": int(rendered.flipped_faces.size),
-            "uncovered_pixels": int(rendered.uncovered_pixels),
+            **rendered,
             "preview_scale": (sx, sy),
             "draft": bool(draft),
             "floor": self._floor,
@@ -317,7 +317,7 @@ class Retargeter:
         }
         lines = self.result.lines
         return dataclasses.replace(
-            self.result, image=rendered.image, deformed=deformed, weights=weights,
+            self.result, image=image, deformed=deformed, weights=weights,
             energy=float(np.real(np.vdot(deformed, matrix @ deformed))),
             line_bending=(line_bending(mesh, deformed, lines, self._coordinates)
                           if lines.shape[0] else self.result.line_bending),
