@@ -125,6 +125,10 @@ EXTRAPOLATION_STEPS = 2.0
 #: centre by more than this (numpy engine, output pixels), or when its error estimate
 #: exceeds it (compiled engine, source pixels).
 REFINE_TOLERANCE = 0.01
+#: Uncovered pixels are filled tile by tile, in windows of the tile padded by its size
+#: (:func:`_nearest_covered`), when they fall in at most HOLE_WINDOWS tiles.
+HOLE_TILE = 32
+HOLE_WINDOWS = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -870,9 +874,7 @@ def _extrapolate(
     :data:`EXTRAPOLATION_STEPS` lattice steps the nearest value is taken as it is.
     """
     nx = covered.shape[1]
-    _, (near_j, near_i) = ndi.distance_transform_edt(~covered, return_indices=True)
-    holes = np.flatnonzero(~covered.ravel())
-    nearest = (near_j.ravel() * nx + near_i.ravel())[holes]
+    holes, nearest = _nearest_covered(covered)
     flat = values.ravel()
     anchors, back = np.unique(nearest, return_inverse=True)
     face = usable[labels.ravel()[anchors]]
@@ -892,18 +894,59 @@ def _extrapolate(
     flat[holes] = z[back] + dz
 
 
+def _nearest_covered(covered: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Flat indices of the pixels not ``covered`` and of the nearest covered pixel of each.
+
+    A warp leaves a few holes, where overlapping cells leave a gap: a Euclidean distance
+    transform of the whole 1 MP map took 25 ms for 2 holes (half the render at
+    16:9 -> 1:1). The holes of each tile of :data:`HOLE_TILE` pixels are done in a window
+    of the tile padded by as much; the answer is exact when every hole's nearest covered
+    pixel is within the padding (anything outside the window is farther), which is
+    checked. Otherwise, or with holes in more than :data:`HOLE_WINDOWS` tiles, the whole
+    map is transformed.
+    """
+    rows, cols = covered.shape
+    holes = np.flatnonzero(covered.ravel() == 0)
+    if holes.size in (0, covered.size):
+        return holes, holes  # nothing to fill, or nothing to fill from: left as it is
+    tile_cols = -(-cols // HOLE_TILE)
+    tiles, tile_of_hole = np.unique(
+        (holes // cols // HOLE_TILE) * tile_cols + holes % cols // HOLE_TILE,
+        return_inverse=True)
+    if tiles.size <= HOLE_WINDOWS:
+        nearest = np.empty_like(holes)
+        for index, tile in enumerate(tiles.tolist()):
+            top, left = tile // tile_cols * HOLE_TILE, tile % tile_cols * HOLE_TILE
+            r0, c0 = max(0, top - HOLE_TILE), max(0, left - HOLE_TILE)
+            r1, c1 = min(rows, top + 2 * HOLE_TILE), min(cols, left + 2 * HOLE_TILE)
+            window = ~covered[r0:r1, c0:c1]
+            if window.all():
+                break
+            distance, (near_r, near_c) = ndi.distance_transform_edt(
+                window, return_indices=True)
+            mine = tile_of_hole == index
+            local_r, local_c = holes[mine] // cols - r0, holes[mine] % cols - c0
+            if distance[local_r, local_c].max() > HOLE_TILE:
+                break
+            nearest[mine] = ((near_r[local_r, local_c] + r0) * cols
+                             + near_c[local_r, local_c] + c0)
+        else:
+            return holes, nearest
+    _, (near_r, near_c) = ndi.distance_transform_edt(~covered, return_indices=True)
+    return holes, (near_r.ravel() * cols + near_c.ravel())[holes]
+
+
 def _fill_nearest(values: NDArray[np.complex128], covered: NDArray[np.bool_]) -> None:
     """Replace values where not ``covered`` by the nearest covered one, in place."""
-    if np.all(covered):
-        return
-    _, (near_j, near_i) = ndi.distance_transform_edt(~covered, return_indices=True)
-    values[~covered] = values[near_j[~covered], near_i[~covered]]
+    holes, nearest = _nearest_covered(covered)
+    flat = values.reshape(-1)
+    flat[holes] = flat[nearest]
 
 
 def _fill_nearest_map(source_map: NDArray[np.float32], covered: NDArray[np.bool_]) -> None:
-    _, (near_j, near_i) = ndi.distance_transform_edt(~covered, return_indices=True)
-    holes = ~covered
-    source_map[holes] = source_map[near_j[holes], near_i[holes]]
+    holes, nearest = _nearest_covered(covered)
+    flat = source_map.reshape(-1, source_map.shape[-1])
+    flat[holes] = flat[nearest]
 
 
 # -------------------------------------------------------------------------- validation

@@ -22,8 +22,11 @@ from retarget.mesh import regular_mesh
 from retarget.pipeline import retarget
 from retarget.render import (
     COMPILED_FAMILIES,
+    HOLE_TILE,
+    HOLE_WINDOWS,
     REFINE_TOLERANCE,
     _locate_on_lattice,
+    _nearest_covered,
     _render_checked,
     draw_mesh,
     render,
@@ -329,6 +332,35 @@ def test_uncovered_pixels_filled_and_counted(cat, mesh):
         )
         assert nearest.sum() > 1
     assert counts[0] == counts[1]  # both count by the same pixel-centre test
+
+
+@pytest.mark.parametrize("case", ["specks", "one large hole", "many tiles", "no hole"])
+def test_nearest_covered_is_at_the_distance_transform_distance(case):
+    # The windowed search gives, for every hole, a covered pixel exactly as near as the
+    # whole map's Euclidean distance transform says the nearest is, in each of its paths:
+    # windows, a hole larger than a window's padding, and more tiles than windows.
+    from scipy import ndimage
+
+    rng = np.random.default_rng(len(case))
+    rows, cols = 7 * HOLE_TILE + 5, 9 * HOLE_TILE + 3
+    covered = np.ones((rows, cols), dtype=bool)
+    if case == "specks":
+        for y, x in rng.integers(0, (rows, cols), (12, 2)):
+            covered[y : y + rng.integers(1, 4), x : x + rng.integers(1, 4)] = False
+        covered[0, 0] = covered[-1, -1] = False  # at the corners, windows are clipped
+    elif case == "one large hole":
+        covered[40 : 40 + 3 * HOLE_TILE, 50 : 50 + 3 * HOLE_TILE] = False
+    elif case == "many tiles":
+        covered.ravel()[rng.choice(rows * cols, 4 * HOLE_WINDOWS, replace=False)] = False
+    holes, nearest = _nearest_covered(covered)
+    np.testing.assert_array_equal(holes, np.flatnonzero(~covered))
+    assert covered.ravel()[nearest].all()
+    if case == "no hole":
+        assert holes.size == 0
+        return
+    expected = ndimage.distance_transform_edt(~covered).ravel()[holes]
+    found = np.hypot(nearest // cols - holes // cols, nearest % cols - holes % cols)
+    np.testing.assert_allclose(found, expected, rtol=0, atol=1e-12)
 
 
 def test_flipped_face_reported(cat, mesh):
