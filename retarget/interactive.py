@@ -55,6 +55,7 @@ from retarget.importance import DEFAULT_GAMMA, squeeze_floor
 from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
 from retarget.lines import line_bending, line_energy_matrix
 from retarget.pipeline import (
+    REWEIGHT_PROBE_SPREAD,
     Handles,
     PointsLike,
     RetargetResult,
@@ -432,7 +433,11 @@ class Retargeter:
                                              extra=self._line_matrix)
                 else:  # out before a failed refactorisation could leave it broken
                     solver, _ = self._factors.pop(stiffened[0])
-                    solver.refactor(matrix)
+                    # A positive reweighting of the system it held: the probe as the
+                    # pipeline's rounds run it (REWEIGHT_PROBE_SPREAD).
+                    ratio = weights / np.frombuffer(stiffened[0])
+                    solver.refactor(matrix, probe=bool(
+                        ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
                 made[0] += 1
                 held = self._factors[key] = (solver, matrix)
             self._factors.move_to_end(key)

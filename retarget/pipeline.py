@@ -539,6 +539,12 @@ FOLDOVER_BAND_STIFFENING = 1.5
 FOLDOVER_MAX_WEIGHT = 16.0
 #: Exponents t of the fallback blend ``w^(1 - t) * mean(w)^t`` towards uniform weights.
 FOLDOVER_BLENDS = (0.25, 0.5, 0.75, 1.0)
+#: Largest spread ``max(w / w0) / min(w / w0)`` of a fold-over round's weights ``w`` over
+#: the first solve's ``w0`` for which the refactorisation skips the condition probe (a
+#: fifth of its time): the first system's probe then bounds this one's conditioning
+#: (:meth:`ConformalSolver.refactor`). Well-posed pipeline systems measured a growth of at
+#: most 5e8, singular ones 4e16 and more.
+REWEIGHT_PROBE_SPREAD = 1e4
 
 #: ``solve(weights) -> (deformed, matrix)``: the minimiser for these face weights under
 #: the problem's constraints, and the energy matrix of the weights.
@@ -572,14 +578,20 @@ def _refactoring_solve(
         ``solve(weights) -> (deformed, matrix)``.
     """
     solver: ConformalSolver | None = None
+    first: NDArray[np.float64] | None = None
 
     def solve(weights: NDArray[np.float64]) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
-        nonlocal solver
+        nonlocal solver, first
         matrix = conformal_energy_matrix(grid, coordinates, weights)
         if solver is None:
-            solver = ConformalSolver(matrix, constraints, extra=line_matrix)
+            solver, first = ConformalSolver(matrix, constraints, extra=line_matrix), weights
         else:
-            solver.refactor(matrix)
+            # Other positive weights of the same energy: singular only if the first was,
+            # and conditioned at most the weights' spread worse (ConformalSolver.refactor),
+            # so the condition probe runs again only past REWEIGHT_PROBE_SPREAD.
+            ratio = weights / first
+            solver.refactor(matrix, probe=bool(
+                ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
         return solver.solve(), matrix
 
     return solve

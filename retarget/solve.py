@@ -232,7 +232,7 @@ class ConformalSolver:
         test and are reported as before)."""
         return self._core.method
 
-    def refactor(self, matrix: ArrayLike | sp.spmatrix) -> None:
+    def refactor(self, matrix: ArrayLike | sp.spmatrix, *, probe: bool = True) -> None:
         """Factorise a new energy matrix under the same constraints, in place.
 
         For new face weights on the same mesh the sparsity pattern is unchanged, and the
@@ -244,6 +244,16 @@ class ConformalSolver:
         ----------
         matrix : (V, V) complex sparse matrix
             Hermitian PSD, as in the constructor.
+        probe : bool
+            Run the condition probe (a solve, a fifth of a refactorisation at 1 MP).
+            ``False`` is for a matrix that is the factorised one's energy with other
+            positive face weights (the fold-over rounds of the pipeline): the null
+            space of a positively weighted sum of the faces' PSD terms is the
+            intersection of theirs, whatever the weights, so such a matrix is singular
+            under the constraints exactly when the first one is, and its conditioning
+            on the constraints' null space is at most the weights' largest ratio worse
+            (the first probe bounds it). The inertia test and every solve's residual
+            check still run.
 
         Raises
         ------
@@ -253,7 +263,7 @@ class ConformalSolver:
         """
         checked = _check_matrix(matrix, self._constraints.vertex_count)
         quadratic = checked if self.is_complex else _real_form(checked, self._extra)
-        self._core.refactor(quadratic)
+        self._core.refactor(quadratic, probe)
         self._matrix = checked
         self._schur = None
 
@@ -510,17 +520,18 @@ class _EliminatedKKT:
         """The reused KKT ordering of the SuperLU path (None if none, or LDL^T)."""
         return getattr(self.factor, "_order", None)
 
-    def refactor(self, quadratic: sp.csr_matrix) -> None:
-        """A new Q with the same fixed unknowns and rows; numeric only when possible."""
+    def refactor(self, quadratic: sp.csr_matrix, probe: bool = True) -> None:
+        """A new Q with the same fixed unknowns and rows; numeric only when possible;
+        ``probe``: :meth:`ConformalSolver.refactor`."""
         self._split(quadratic)
         if self.method == "ldl":
             try:
-                self.factor.refactor(self.q_ff)
+                self.factor.refactor(self.q_ff, probe)
             except _InaccurateLDL as error:
                 self._fall_back_to_lu(error)
         else:
             self.factor = None  # no stale factorisation after a failure
-            self.factor = _SuperLUKKT(self.q_ff, self.g_f)
+            self.factor = _SuperLUKKT(self.q_ff, self.g_f, probe)
 
     def _split(self, quadratic: sp.csr_matrix) -> None:
         if self.fixed.size:
@@ -576,7 +587,7 @@ class _SuperLUKKT:
     """SuperLU of ``Q`` (symmetric mode) or of ``[[Q, G^H], [G, 0]]`` (threshold pivoting),
     with the KKT ordering of an earlier system of the same pattern reused."""
 
-    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix):
+    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix, probe: bool = True):
         self._order: NDArray[np.intp] | None = None  # a reused symmetric ordering
         row_count = g_f.shape[0]
         if row_count:
@@ -616,7 +627,7 @@ class _SuperLUKKT:
         # A nearly zero pivot shows as a huge solution for a generic right-hand side: one
         # solve, where reading the pivots (U's diagonal) would copy all of U (1.5 ms of a
         # 10 ms factorisation at 1 MP).
-        if system.shape[0] and _condition_probe(self.lu.solve, system.shape[0],
+        if probe and system.shape[0] and _condition_probe(self.lu.solve, system.shape[0],
                                                 system.dtype) > (
             CONDITION_LIMIT / self.system_norm
         ):
@@ -670,17 +681,17 @@ class _QuasiDefiniteLDL:
         weakref.finalize(self, _give_back_symbolic, self._symbolic)
         self.refactor(q_ff)
 
-    def refactor(self, q_ff: sp.csc_matrix) -> None:
+    def refactor(self, q_ff: sp.csc_matrix, probe: bool = True) -> None:
         """Factorise for a new Q; numeric only if its pattern matches the last one. After
         a ValueError the system refuses to solve until a refactorisation succeeds."""
         self._ldl = None
         try:
-            self._factorise(q_ff)
+            self._factorise(q_ff, probe)
         except ValueError:
             self._ldl = None
             raise
 
-    def _factorise(self, q_ff: sp.csc_matrix) -> None:
+    def _factorise(self, q_ff: sp.csc_matrix, probe: bool) -> None:
         n, rows = self._n, self._g.shape[0]
         self._q = q_ff
         q_norm = _row_sum_norm(q_ff) or 1.0
@@ -731,7 +742,7 @@ class _QuasiDefiniteLDL:
                 f"pivots, not {n}): check that the constraints are independent and pin a "
                 "similarity on every connected part of the mesh"
             )
-        if _condition_probe(self.solve, n + rows, np.float64) > (
+        if probe and _condition_probe(self.solve, n + rows, np.float64) > (
             CONDITION_LIMIT / self.system_norm
         ):
             raise _vanishing_pivot()

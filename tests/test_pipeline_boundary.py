@@ -78,3 +78,28 @@ def test_retarget_uses_border_sliding():
     assert folds_over_target(result.mesh, result.deformed, width, height) == 0
     assert border_deviation(result.mesh, result.deformed, width, height) < 0.05
     assert result.diagnostics["stiffening_rounds"] >= 1
+
+
+def test_fold_over_rounds_probe_again_only_past_the_weight_spread(monkeypatch):
+    # The rounds refactorise without the condition probe while the weights' spread over
+    # the first solve's stays under REWEIGHT_PROBE_SPREAD, and with it beyond.
+    grid, weights, width, height = pipeline_problem("coffee", "1:1")
+    probes = []
+    original = ConformalSolver.refactor
+
+    def spy(self, matrix, *, probe=True):
+        probes.append(probe)
+        return original(self, matrix, probe=probe)
+
+    monkeypatch.setattr(ConformalSolver, "refactor", spy)
+    solve = pipeline._refactoring_solve(grid, "mean_value", sliding_border(grid, width, height))
+    solve(weights)
+    stiffer = weights * np.where(np.arange(weights.size) % 2, 16.0, 1.0)
+    spread = weights * np.where(np.arange(weights.size) % 2,
+                                 2.0 * pipeline.REWEIGHT_PROBE_SPREAD, 1.0)
+    within, _ = solve(stiffer)
+    solve(spread)
+    assert probes == [False, True]
+    fresh = ConformalSolver(conformal_energy_matrix(grid, "mean_value", stiffer),
+                            sliding_border(grid, width, height)).solve()
+    assert np.abs(within - fresh).max() < 1e-9 * np.abs(fresh).max()

@@ -466,6 +466,30 @@ def test_refactor_with_new_weights_equals_a_fresh_factorisation():
                           ) < 1e-9
 
 
+def test_refactor_without_the_probe_solves_alike_and_the_probe_is_what_catches_tiny_weights():
+    # probe=False (positive reweighting with a bounded spread) gives the same solution;
+    # weights of 1e-300 are positive but beyond any spread: only the probe reports them.
+    mesh, problems = real_problems("hexagon")
+    first = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 40))
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 41))
+    for name, constraints in problems.items():
+        for method in ("ldl", "lu"):
+            solver = ConformalSolver(first, constraints, method=method)
+            solver.refactor(second, probe=False)
+            fresh = ConformalSolver(second, constraints, method=method).solve()
+            assert relative_error(solver.solve(), fresh) < 1e-12, (name, method)
+    square = mesh_of("square")
+    constraints = sliding_boundary(square, 30.0, 40.0)
+    right = square.vertices[square.faces].mean(axis=1).real > 0.5 * square.width
+    tiny = conformal_energy_matrix(square, FAMILY, np.where(right, 1e-300, 1.0))
+    for method in ("ldl", "lu"):
+        solver = ConformalSolver(conformal_energy_matrix(square, FAMILY), constraints,
+                                 method=method)
+        solver.refactor(tiny, probe=False)  # not caught: the caller vouched for it
+        with pytest.raises(ValueError, match="singular"):
+            solver.refactor(tiny)
+
+
 def singular_real_problems():
     """Real problems that pass the similarity rank test yet have a singular KKT system."""
     from retarget.constraints import sliding_border
