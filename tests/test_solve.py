@@ -447,6 +447,9 @@ def test_refactor_with_new_weights_equals_a_fresh_factorisation():
             fresh = ConformalSolver(second, constraints, method=method).solve()
             assert relative_error(solver.solve(), fresh) < 1e-12, (name, method)
             assert relative_error(before, fresh) > 1e-3  # the weights did change the map
+            unprobed = ConformalSolver(first, constraints, method=method)
+            unprobed.refactor(second, probe=False)  # a positive reweighting: no probe
+            assert relative_error(unprobed.solve(), fresh) < 1e-12, (name, method)
             assert solver.constrained_energy() == pytest.approx(energy(mesh, FAMILY, fresh,
                                                                        random_weights(mesh, 41)))
     # Complex problems refactorise too (SuperLU afresh), and so does a changed pattern.
@@ -466,18 +469,9 @@ def test_refactor_with_new_weights_equals_a_fresh_factorisation():
                           ) < 1e-9
 
 
-def test_refactor_without_the_probe_solves_alike_and_the_probe_is_what_catches_tiny_weights():
-    # probe=False (positive reweighting with a bounded spread) gives the same solution;
-    # weights of 1e-300 are positive but beyond any spread: only the probe reports them.
-    mesh, problems = real_problems("hexagon")
-    first = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 40))
-    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 41))
-    for name, constraints in problems.items():
-        for method in ("ldl", "lu"):
-            solver = ConformalSolver(first, constraints, method=method)
-            solver.refactor(second, probe=False)
-            fresh = ConformalSolver(second, constraints, method=method).solve()
-            assert relative_error(solver.solve(), fresh) < 1e-12, (name, method)
+def test_only_the_probe_catches_tiny_positive_weights():
+    # Weights of 1e-300 are positive but beyond any spread a caller of probe=False
+    # vouches for: only the probe reports them.
     square = mesh_of("square")
     constraints = sliding_boundary(square, 30.0, 40.0)
     right = square.vertices[square.faces].mean(axis=1).real > 0.5 * square.width
