@@ -17,9 +17,20 @@ stiffness does not depend on the triangulation.
 
 ``C`` is Hermitian positive semi-definite with weights > 0; on a connected mesh its null
 space is exactly the similarities ``a z + c`` of the whole mesh.
+
+Its sparsity pattern depends only on the faces, and its stored entries are a fixed linear
+map of the weights (every face adds ``weight_e`` times the same element entries). The
+pipeline's fold-over rounds assemble it for new weights of one mesh several times per
+image, so the pattern and that map are kept per mesh (:data:`ASSEMBLY_CACHE_SIZE`), and
+an assembly is one sparse product: at 1 MP about a fifth of the COO conversion with its
+sort and duplicate sums.
 """
 
 from __future__ import annotations
+
+import hashlib
+import threading
+from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
@@ -29,6 +40,10 @@ from retarget.element import conformal_matrix
 from retarget.mesh import Mesh
 
 __all__ = ["conformal_energy_matrix", "energy", "face_distortion", "face_energies"]
+
+#: Assembly plans (pattern and weight map of one mesh and family) kept for reuse: a batch
+#: or a service sees one mesh per image size.
+ASSEMBLY_CACHE_SIZE = 16
 
 
 def conformal_energy_matrix(
@@ -60,16 +75,8 @@ def conformal_energy_matrix(
     """
     _check_mesh(mesh)
     face_weights = _face_weights(mesh, weights)
-    element = conformal_matrix(mesh.sides, coordinates)
-    faces = mesh.faces
-    n = mesh.sides
-    rows = np.repeat(faces, n, axis=1).ravel()  # (F * n * n,): face vertex j, n times
-    cols = np.tile(faces, (1, n)).ravel()  # face vertices 0..n-1, repeated n times
-    data = (face_weights[:, None] * element.ravel()[None, :]).ravel()
-    count = mesh.vertices.shape[0]
-    matrix = sp.coo_matrix((data, (rows, cols)), shape=(count, count)).tocsr()
-    matrix.sum_duplicates()
-    return matrix
+    conformal_matrix(mesh.sides, coordinates)  # checks the family before a plan is made
+    return _assembly_plan(mesh, coordinates).matrix(face_weights)
 
 
 def energy(
@@ -148,6 +155,79 @@ def _face_weights(mesh: Mesh, weights: ArrayLike | None) -> NDArray[np.float64]:
     if not np.all(np.isfinite(values)) or np.any(values <= 0):
         raise ValueError("weights must be finite and > 0")
     return values
+
+
+class _AssemblyPlan:
+    """The CSR pattern of a mesh's conformal matrix and the linear map from face weights
+    to its stored entries, ``data = weight_map @ weights``.
+
+    Read-only once made (shared between threads): :meth:`matrix` hands out copies.
+    """
+
+    def __init__(self, faces: NDArray[np.intp], count: int, element: NDArray[np.complex128]):
+        face_count, n = faces.shape
+        rows, cols = _element_entry_coordinates(faces)
+        # Canonical CSR order is the order of the keys row * V + col; the slot of every
+        # COO entry is its key's rank, so the duplicates of a slot are summed by the map.
+        keys, slot = np.unique(rows.astype(np.int64) * count + cols, return_inverse=True)
+        index_dtype = np.int32 if max(count, keys.size) < 2**31 else np.int64
+        self.shape = (count, count)
+        self.indices = (keys % count).astype(index_dtype)
+        self.indptr = np.searchsorted(keys // count, np.arange(count + 1)).astype(index_dtype)
+        face_of_entry = np.repeat(np.arange(face_count), n * n)
+        self.weight_map = sp.csr_matrix(
+            (np.tile(element.ravel(), face_count), (slot.ravel(), face_of_entry)),
+            shape=(keys.size, face_count),
+        )
+        for array in (self.indices, self.indptr, self.weight_map.data,
+                      self.weight_map.indices, self.weight_map.indptr):
+            array.flags.writeable = False
+
+    def matrix(self, face_weights: NDArray[np.float64]) -> sp.csr_matrix:
+        """The assembled matrix for these weights, owning all its arrays."""
+        matrix = sp.csr_matrix(
+            (self.weight_map @ face_weights, self.indices.copy(), self.indptr.copy()),
+            shape=self.shape,
+        )
+        matrix.has_canonical_format = True  # sorted, no duplicates, by construction
+        return matrix
+
+
+def _element_entry_coordinates(
+    faces: NDArray[np.intp],
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(row, column) in the global matrix of every entry of every face's element matrix,
+    face by face, each face's ``n x n`` entries in row-major order: (F * n * n,) each."""
+    n = faces.shape[1]
+    rows = np.repeat(faces, n, axis=1).ravel()  # face vertex j, n times
+    cols = np.tile(faces, (1, n)).ravel()  # face vertices 0..n-1, repeated n times
+    return rows, cols
+
+
+_PLANS: OrderedDict[tuple, _AssemblyPlan] = OrderedDict()
+_PLANS_LOCK = threading.Lock()
+
+
+def _assembly_plan(mesh: Mesh, coordinates: str) -> _AssemblyPlan:
+    """The plan of this mesh's faces, vertex count and family, cached by a digest of the
+    faces' contents (not their identity: an array can be changed in place or its id
+    reused), made on the first request."""
+    faces = np.ascontiguousarray(mesh.faces)
+    count = int(mesh.vertices.shape[0])
+    digest = hashlib.blake2b(faces, digest_size=16).digest()
+    key = (digest, faces.shape, faces.dtype.str, count, coordinates)
+    with _PLANS_LOCK:
+        plan = _PLANS.get(key)
+        if plan is not None:
+            _PLANS.move_to_end(key)
+            return plan
+    # Made outside the lock: two threads may both make it; either copy is right.
+    plan = _AssemblyPlan(faces, count, conformal_matrix(mesh.sides, coordinates))
+    with _PLANS_LOCK:
+        _PLANS[key] = plan
+        while len(_PLANS) > ASSEMBLY_CACHE_SIZE:
+            _PLANS.popitem(last=False)
+    return plan
 
 
 def _deformed(mesh: Mesh, deformed: ArrayLike) -> NDArray[np.complex128]:

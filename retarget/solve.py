@@ -39,6 +39,11 @@ the last one is collected (a batch's images of one size). Complex problems keep 
 (vertex constraints only: Hermitian definite, symmetric mode; in-face rows: Hermitian
 indefinite KKT); ``method="lu"`` forces it everywhere.
 
+A new matrix of the pattern seen before (new face weights, the fold-over rounds of the
+pipeline) reaches the factorisation by index maps made once per pattern: its real form,
+the extra term's sum and the blocks of the free unknowns are one gather of its data, and
+its Hermitian check another (:class:`_QuadraticBlocks`).
+
 Because the solution is linear in the prescribed values, one factorisation serves every
 re-solve with new targets (interactive dragging): :meth:`ConformalSolver.solve`.
 
@@ -172,7 +177,6 @@ class ConformalSolver:
             rows = unique_rows[~is_vertex]
             similarity = _complex_similarities(constraints)
             self._check_rank(similarity, 2, "at least two distinct points")
-            quadratic = self._matrix
         else:
             k = operator.shape[0]
             # Real constraint values c = [Re targets, Im targets, coordinate values].
@@ -211,7 +215,6 @@ class ConformalSolver:
             )
             similarity = _real_similarities(constraints)
             self._check_rank(similarity, 4, "enough coordinates to pin a similarity")
-            quadratic = _real_form(self._matrix, self._extra)
         if self.is_complex and method == "ldl":
             raise ValueError(
                 "method 'ldl' needs a real problem (coordinate or row constraints); "
@@ -219,7 +222,9 @@ class ConformalSolver:
             )
         self._constraint_values(None, None)  # duplicates must agree
         self._fixed = fixed
-        self._core = _EliminatedKKT(quadratic, fixed, sp.csr_matrix(rows), method)
+        self._blocks = _QuadraticBlocks(self._matrix, self._extra, fixed, self.is_complex)
+        self._core = _EliminatedKKT(*self._blocks.split(self._matrix), self._blocks.free,
+                                    fixed, sp.csr_matrix(rows), method)
         self._schur: NDArray[np.complex128] | None = None
 
     @property
@@ -235,10 +240,12 @@ class ConformalSolver:
     def refactor(self, matrix: ArrayLike | sp.spmatrix, *, probe: bool = True) -> None:
         """Factorise a new energy matrix under the same constraints, in place.
 
-        For new face weights on the same mesh the sparsity pattern is unchanged, and the
-        LDL^T path refactorises numerically only, reusing its ordering and symbolic
-        analysis (a changed pattern is factorised afresh). Later :meth:`solve` calls use
-        the new matrix.
+        For new face weights on the same mesh the sparsity pattern is unchanged: the
+        Hermitian check and the blocks of the eliminated system (the real form, plus
+        ``extra``) are then gathers of the matrix's data by index maps made for the
+        pattern, and the LDL^T path refactorises numerically only, reusing its ordering
+        and symbolic analysis (a changed pattern is factorised afresh). Later
+        :meth:`solve` calls use the new matrix.
 
         Parameters
         ----------
@@ -261,9 +268,10 @@ class ConformalSolver:
             As the constructor, for a bad matrix or a singular system; after a singular
             one, :meth:`solve` raises until a refactorisation succeeds.
         """
-        checked = _check_matrix(matrix, self._constraints.vertex_count)
-        quadratic = checked if self.is_complex else _real_form(checked, self._extra)
-        self._core.refactor(quadratic, probe)
+        checked = _check_matrix(matrix, self._constraints.vertex_count, self._blocks)
+        if not self._blocks.matches(checked):
+            self._blocks = _QuadraticBlocks(checked, self._extra, self._fixed, self.is_complex)
+        self._core.refactor(*self._blocks.split(checked), probe)
         self._matrix = checked
         self._schur = None
 
@@ -452,6 +460,105 @@ def solve_conformal(
 # ------------------------------------------------------------------------------ helpers
 
 
+class _QuadraticBlocks:
+    """``Q_ff`` and ``Q_fa`` of the eliminated problem gathered from an energy matrix's
+    data, for one sparsity pattern of it, the solver's ``extra`` term and fixed unknowns.
+
+    ``Q`` is the matrix itself (complex problems) or its real form ``[[A, -B], [B, A]]``
+    plus ``extra``; ``Q_ff`` and ``Q_fa`` are its free rows' free and fixed columns, in
+    CSC. Every stored entry of those blocks is one entry of the matrix's real part,
+    imaginary part or its negative (or none), plus at most one entry of ``extra``: the
+    maps are found once by pushing entry numbers through the sparse operations (block
+    matrix, sum, slicing, conversion), which only move and merge entries, so a
+    refactorisation with new face weights gathers its blocks instead of repeating them
+    (at 1 MP about half a millisecond a round). Entries that cancel to zero stay stored:
+    the pattern never depends on the values.
+
+    The map of every entry to its mirrored one also makes the Hermitian check of a
+    matrix of this pattern a gather (:func:`_check_matrix`).
+    """
+
+    def __init__(
+        self,
+        matrix: sp.csr_matrix,
+        extra: sp.csr_matrix | None,
+        fixed: NDArray[np.intp],
+        is_complex: bool,
+    ):
+        nnz = matrix.nnz
+        self.indptr, self.indices = matrix.indptr.copy(), matrix.indices.copy()
+        self._is_complex = is_complex
+        numbered = _numbered(matrix, 1)  # entry e carries e + 1: 0 is "no entry"
+        mirrored = numbered.T.tocsr()  # canonical: sorted by the transposed conversion
+        self.mirror = (mirrored.data - 1 if _same_pattern(
+            (mirrored.indptr, mirrored.indices), (self.indptr, self.indices)) else None)
+        if is_complex:
+            quadratic, parts = numbered, nnz  # the data itself
+        else:
+            # Entries numbered in the parts [Re data, Im data, -Im data].
+            real, imag, negative = (_numbered(matrix, 1 + k * nnz) for k in range(3))
+            quadratic = sp.bmat([[real, negative], [imag, real]], format="csr")
+            parts = 3 * nnz
+        # extra's entries numbered in multiples of parts + 1, so that a sum of two entries
+        # is read back as both numbers (every number positive: no entry cancels).
+        base = parts + 1
+        if extra is not None:
+            quadratic = (quadratic + _numbered(extra, base, step=base)).tocsr()
+        size = quadratic.shape[0]
+        self.free = _free_unknowns(size, fixed)
+        if fixed.size:
+            q_free = quadratic[self.free]
+            blocks = (q_free[:, self.free].tocsc(), q_free[:, fixed].tocsc())
+        else:
+            # Nothing to eliminate (the sliding border): no fancy-indexing copies.
+            blocks = (quadratic.tocsc(), sp.csc_matrix((size, 0), dtype=np.int64))
+        # Per block: its pattern, the part of each entry (parts: none) and extra's value.
+        self._blocks = []
+        for block in blocks:
+            # Canonical already (slicing and conversion of a canonical matrix keep it so):
+            # this only marks it, no numbers are summed.
+            block.sum_duplicates()
+            source = block.data % base - 1
+            added = None
+            if extra is not None:
+                extra_entry = block.data // base - 1
+                added = np.where(extra_entry >= 0, extra.data[np.maximum(extra_entry, 0)], 0.0)
+            self._blocks.append((block.shape, block.indptr, block.indices,
+                                 np.where(source >= 0, source, parts), added))
+
+    def matches(self, matrix: sp.csr_matrix) -> bool:
+        """Whether ``matrix`` (canonical CSR) has the pattern these maps were made for."""
+        return _same_pattern((matrix.indptr, matrix.indices), (self.indptr, self.indices))
+
+    def split(self, matrix: sp.csr_matrix) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """``(Q_ff, Q_fa)`` for a matrix of this pattern (:meth:`matches`), owning their
+        arrays."""
+        data = matrix.data
+        parts = (np.concatenate([data, [0.0]]) if self._is_complex else
+                 np.concatenate([data.real, data.imag, -data.imag, [0.0]]))
+        blocks = []
+        for shape, indptr, indices, source, added in self._blocks:
+            values = parts[source] if added is None else parts[source] + added
+            block = sp.csc_matrix((values, indices.copy(), indptr.copy()), shape=shape)
+            block.has_canonical_format = True
+            blocks.append(block)
+        return blocks[0], blocks[1]
+
+
+def _numbered(
+    matrix: sp.csr_matrix, first: int, step: int = 1
+) -> sp.csr_matrix:
+    """``matrix``'s pattern with its entries numbered ``first, first + step, ...`` (int64)."""
+    numbers = first + step * np.arange(matrix.nnz, dtype=np.int64)
+    return sp.csr_matrix((numbers, matrix.indices, matrix.indptr), shape=matrix.shape)
+
+
+def _free_unknowns(size: int, fixed: NDArray[np.intp]) -> NDArray[np.intp]:
+    mask = np.ones(size, dtype=bool)
+    mask[fixed] = False
+    return np.flatnonzero(mask)
+
+
 class _EliminatedKKT:
     """min x^* Q x subject to x[fixed] = a and G x = g; Q over R or C, factorised once.
 
@@ -461,22 +568,21 @@ class _EliminatedKKT:
 
     def __init__(
         self,
-        quadratic: sp.csr_matrix,
+        q_ff: sp.csc_matrix,
+        q_fa: sp.csc_matrix,
+        free: NDArray[np.intp],
         fixed: NDArray[np.intp],
         rows: sp.csr_matrix,
         method: str = "auto",
     ):
-        size = quadratic.shape[0]
-        mask = np.ones(size, dtype=bool)
-        mask[fixed] = False
-        self.free = np.flatnonzero(mask)
+        self.free = free
         self.fixed = fixed
-        self.size = size
+        self.size = free.size + fixed.size
         self.row_count = rows.shape[0]
-        real = not np.iscomplexobj(quadratic.dtype.type(0))
+        real = not np.iscomplexobj(q_ff.dtype.type(0))
         self.method = "ldl" if real and method != "lu" else "lu"
         self._may_fall_back = method == "auto"
-        self._split(quadratic)
+        self.q_ff, self.q_fa = q_ff, q_fa
         if fixed.size:
             self.g_f = rows[:, self.free].tocsr()
             self.g_a = rows[:, fixed].tocsr()
@@ -520,10 +626,10 @@ class _EliminatedKKT:
         """The reused KKT ordering of the SuperLU path (None if none, or LDL^T)."""
         return getattr(self.factor, "_order", None)
 
-    def refactor(self, quadratic: sp.csr_matrix, probe: bool = True) -> None:
-        """A new Q with the same fixed unknowns and rows; numeric only when possible;
-        ``probe``: :meth:`ConformalSolver.refactor`."""
-        self._split(quadratic)
+    def refactor(self, q_ff: sp.csc_matrix, q_fa: sp.csc_matrix, probe: bool = True) -> None:
+        """A new Q (its blocks ``Q_ff``, ``Q_fa``) with the same fixed unknowns and rows;
+        numeric only when possible; ``probe``: :meth:`ConformalSolver.refactor`."""
+        self.q_ff, self.q_fa = q_ff, q_fa
         if self.method == "ldl":
             try:
                 self.factor.refactor(self.q_ff, probe)
@@ -532,17 +638,6 @@ class _EliminatedKKT:
         else:
             self.factor = None  # no stale factorisation after a failure
             self.factor = _SuperLUKKT(self.q_ff, self.g_f, probe)
-
-    def _split(self, quadratic: sp.csr_matrix) -> None:
-        if self.fixed.size:
-            q_free = quadratic[self.free]
-            self.q_ff = q_free[:, self.free].tocsc()
-            self.q_fa = q_free[:, self.fixed].tocsc()
-        else:
-            # Nothing to eliminate (the sliding border): no fancy-indexing copies.
-            self.q_ff = quadratic.tocsc()
-            self.q_fa = sp.csc_matrix((self.size, 0), dtype=quadratic.dtype)
-        self.q_ff.sum_duplicates()
 
     def solve(self, values: NDArray) -> NDArray:
         """values: (fixed count + row count,) or (..., columns); returns x (size, ...)."""
@@ -855,11 +950,17 @@ def _give_back_symbolic(symbolic: _Symbolic) -> None:
             _SYMBOLIC.popitem(last=False)
 
 
-def _row_sum_norm(matrix: sp.spmatrix) -> float:
-    """Largest absolute row sum (0 for an empty matrix)."""
+def _row_sum_norm(matrix: sp.csr_matrix | sp.csc_matrix) -> float:
+    """Largest absolute row sum (0 for an empty matrix).
+
+    The product of ``|matrix|`` with ones, as ``abs(matrix).sum(axis=1)`` computes it
+    (the same sums in the same order), without its matrix-typed intermediates: a third of
+    a millisecond at 1 MP, every refactorisation."""
     if matrix.nnz == 0:
         return 0.0
-    return float(abs(matrix).sum(axis=1).max())
+    magnitude = type(matrix)((np.abs(matrix.data), matrix.indices, matrix.indptr),
+                             shape=matrix.shape)
+    return float((magnitude @ np.ones(matrix.shape[1])).max())
 
 
 def _csc_coordinates(matrix: sp.csc_matrix) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -923,7 +1024,8 @@ def _real_form(matrix: sp.csr_matrix, extra: sp.csr_matrix | None = None) -> sp.
 
 
 def _check_extra(extra: sp.spmatrix | None, constraints: Constraints) -> sp.csr_matrix | None:
-    """The extra real quadratic term of :class:`ConformalSolver`, checked."""
+    """The extra real quadratic term of :class:`ConformalSolver`, checked, canonical (a
+    copy if the caller's was not)."""
     if extra is None:
         return None
     if constraints.is_complex:
@@ -943,7 +1045,17 @@ def _check_extra(extra: sp.spmatrix | None, constraints: Constraints) -> sp.csr_
     scale = float(abs(result).max()) if result.nnz else 0.0
     if asymmetry.nnz and asymmetry.max() > 1e-10 * scale:
         raise ValueError("extra must be symmetric")
-    return result
+    return _canonical(result)
+
+
+def _canonical(matrix: sp.csr_matrix) -> sp.csr_matrix:
+    """``matrix`` with sorted indices and no duplicates: itself, or a copy (never the
+    caller's arrays sorted in place)."""
+    if matrix.has_canonical_format:
+        return matrix
+    matrix = matrix.copy()
+    matrix.sum_duplicates()
+    return matrix
 
 
 def _kkt_matrix(
@@ -1006,7 +1118,12 @@ def _remember_ordering(key: bytes, perm_c: NDArray) -> None:
             _ORDERINGS.popitem(last=False)
 
 
-def _check_matrix(matrix: ArrayLike | sp.spmatrix, count: int) -> sp.csr_matrix:
+def _check_matrix(
+    matrix: ArrayLike | sp.spmatrix, count: int, known: _QuadraticBlocks | None = None
+) -> sp.csr_matrix:
+    """The energy matrix checked, as canonical complex CSR. With the pattern of ``known``
+    (a reweighted matrix of one mesh) the Hermitian check compares every entry with its
+    mirrored one by ``known``'s map, without the transposed and subtracted copies."""
     try:
         result = sp.csr_matrix(matrix, dtype=np.complex128)
     except (TypeError, ValueError) as error:
@@ -1017,9 +1134,15 @@ def _check_matrix(matrix: ArrayLike | sp.spmatrix, count: int) -> sp.csr_matrix:
         )
     if result.nnz and not np.all(np.isfinite(result.data)):
         raise ValueError("matrix must be finite")
-    asymmetry = abs(result - result.conj().T)
-    scale = float(abs(result).max()) if result.nnz else 0.0
-    if asymmetry.nnz and asymmetry.max() > 1e-10 * scale:
+    result = _canonical(result)
+    scale = float(np.abs(result.data).max(initial=0.0))
+    if known is not None and known.mirror is not None and known.matches(result):
+        data = result.data
+        asymmetry = float(np.abs(data - np.conj(data[known.mirror])).max(initial=0.0))
+    else:
+        difference = abs(result - result.conj().T)
+        asymmetry = float(difference.max()) if difference.nnz else 0.0
+    if asymmetry > 1e-10 * scale:
         raise ValueError("matrix must be Hermitian")
     return result
 
