@@ -157,3 +157,102 @@ def test_bad_arguments_are_rejected():
         energy(mesh, "mean_value", mesh.vertices[:-1])
     with pytest.raises(ValueError, match="deformed"):
         energy(mesh, "mean_value", np.full(mesh.vertices.size, np.nan))
+
+
+# ------------------------------------------------------------ cached assembly plans
+
+
+def dense_matrix(mesh, family: str, weights: np.ndarray) -> np.ndarray:
+    """``sum_e w_e P_e^T C_e P_e`` face by face: the definition, with no sparse code."""
+    element = conformal_matrix(mesh.sides, family)
+    matrix = np.zeros((mesh.vertices.size,) * 2, dtype=complex)
+    for face, weight in zip(mesh.faces, weights, strict=True):
+        matrix[np.ix_(face, face)] += weight * element
+    return matrix
+
+
+def relabelled(mesh, seed: int):
+    """The same mesh with its vertices numbered otherwise: faces of the same shape and
+    vertex count, another pattern."""
+    import dataclasses
+
+    order = np.random.default_rng(seed).permutation(mesh.vertices.size)
+    position = np.argsort(order)  # old vertex -> new number
+    return dataclasses.replace(mesh, vertices=mesh.vertices[order], faces=position[mesh.faces],
+                               boundary=position[mesh.boundary])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("family", ["triangulated", "mean_value"])
+def test_assembly_equals_the_face_by_face_sum(kind, family):
+    mesh = small_mesh(kind)
+    for seed in (3, 4):  # the second assembly reuses the plan of the first
+        weights = random_weights(mesh, seed)
+        matrix = conformal_energy_matrix(mesh, family, weights)
+        expected = dense_matrix(mesh, family, weights)
+        assert matrix.format == "csr" and matrix.has_canonical_format
+        assert np.abs(matrix.toarray() - expected).max() <= 1e-15 * np.abs(expected).max()
+        # Stored: every pair of vertices sharing a face, nothing else.
+        np.testing.assert_array_equal(matrix.toarray() != 0, expected != 0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_plan_is_not_confused_by_other_faces_of_the_same_shape(kind):
+    mesh = small_mesh(kind)
+    other = relabelled(mesh, 5)
+    assert other.faces.shape == mesh.faces.shape and other.vertices.size == mesh.vertices.size
+    weights = random_weights(mesh, 6)
+    first = conformal_energy_matrix(mesh, "mean_value", weights)
+    second = conformal_energy_matrix(other, "mean_value", weights)
+    assert not np.array_equal(first.indices, second.indices)
+    expected = dense_matrix(other, "mean_value", weights)
+    assert np.abs(second.toarray() - expected).max() <= 1e-15 * np.abs(expected).max()
+    # Faces changed in place (same array, same id): the plan follows the contents.
+    changed = relabelled(mesh, 7)
+    faces = changed.faces.copy()
+    conformal_energy_matrix(changed, "mean_value", weights)
+    changed.faces[:] = relabelled(mesh, 8).faces
+    assert not np.array_equal(changed.faces, faces)
+    expected = dense_matrix(changed, "mean_value", weights)
+    again = conformal_energy_matrix(changed, "mean_value", weights)
+    assert np.abs(again.toarray() - expected).max() <= 1e-15 * np.abs(expected).max()
+
+
+def test_assembled_matrices_share_no_arrays_with_the_plan_or_each_other():
+    mesh = small_mesh("hexagon")
+    weights = random_weights(mesh, 9)
+    expected = dense_matrix(mesh, "mean_value", weights)
+    first = conformal_energy_matrix(mesh, "mean_value", weights)
+    second = conformal_energy_matrix(mesh, "mean_value", weights)
+    for a, b in ((first.data, second.data), (first.indices, second.indices),
+                 (first.indptr, second.indptr)):
+        assert not np.shares_memory(a, b) and a.flags.writeable
+    first.data[:] = 0.0  # a caller's changes reach neither the plan nor later matrices
+    first.indices[:] = 0
+    first.indptr[1:] = first.indptr[-1]
+    third = conformal_energy_matrix(mesh, "mean_value", weights)
+    assert np.abs(third.toarray() - expected).max() <= 1e-15 * np.abs(expected).max()
+    assert np.abs(second.toarray() - expected).max() <= 1e-15 * np.abs(expected).max()
+
+
+def test_plans_are_bounded_and_safe_across_threads():
+    from concurrent.futures import ThreadPoolExecutor
+
+    import retarget.energy as energy_module
+
+    base = small_mesh("hexagon")
+    meshes = [relabelled(base, seed) for seed in range(energy_module.ASSEMBLY_CACHE_SIZE + 4)]
+    weights = random_weights(base, 10)
+
+    def check(mesh) -> float:
+        expected = dense_matrix(mesh, "mean_value", weights)
+        worst = 0.0
+        for _ in range(3):
+            matrix = conformal_energy_matrix(mesh, "mean_value", weights)
+            worst = max(worst, np.abs(matrix.toarray() - expected).max())
+        return worst / np.abs(expected).max()
+
+    with ThreadPoolExecutor(4) as pool:
+        errors = list(pool.map(check, meshes * 2))
+    assert max(errors) <= 1e-15
+    assert len(energy_module._PLANS) <= energy_module.ASSEMBLY_CACHE_SIZE

@@ -649,3 +649,113 @@ def test_auto_solves_what_ldl_alone_could_not_after_a_refactorisation(monkeypatc
     monkeypatch.setattr(solve_module, "RESIDUAL_TOLERANCE", 1e-8)
     expected = ConformalSolver(second, constraints, method="lu").solve()
     assert relative_error(solver.solve(), expected) < 1e-9
+
+
+# ---------------------------------------------- refactorisations of one pattern
+
+
+def symmetric_extra(count: int, seed: int):
+    """A symmetric PSD term on [u; v] in COO order, with duplicates (not canonical)."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    pairs = rng.integers(0, 2 * count, (40, 2))
+    rows = sp.coo_matrix((np.r_[np.ones(40), -np.ones(40)],
+                          (np.r_[np.arange(40), np.arange(40)], pairs.T.ravel())),
+                         shape=(40, 2 * count))
+    gram = (rows.T @ rows).tocoo()
+    return sp.csr_matrix((np.r_[gram.data, gram.data] / 2, (np.r_[gram.row, gram.row],
+                          np.r_[gram.col, gram.col])), shape=gram.shape)
+
+
+def general_blocks(matrix, extra, solver):
+    """Q_ff and Q_fa of a solver by the sparse operations (real form, sum, slicing)."""
+    from retarget.solve import _real_form
+
+    quadratic = matrix if solver.is_complex else _real_form(matrix, extra)
+    quadratic = quadratic.toarray()
+    free, fixed = solver._core.free, solver._core.fixed
+    return quadratic[np.ix_(free, free)], quadratic[np.ix_(free, fixed)]
+
+
+def test_reweighted_blocks_are_the_general_path_s_and_solve_alike():
+    mesh, problems = real_problems("hexagon")
+    points = interior_points(mesh, 4, seed=80)
+    problems["points (complex)"] = point_constraints(mesh, points, drag_targets(points, 81),
+                                                     FAMILY)
+    first = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 82))
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 83))
+    extra = symmetric_extra(mesh.vertices.size, 84)
+    extra_copy = extra.copy()
+    for name, constraints in problems.items():
+        for term in (None, extra) if not constraints.is_complex else (None,):
+            solver = ConformalSolver(first, constraints, extra=term)
+            solver.refactor(second)
+            q_ff, q_fa = general_blocks(second, term, solver)
+            core = solver._core
+            assert core.q_ff.format == "csc" and core.q_ff.has_canonical_format
+            np.testing.assert_array_equal(core.q_ff.toarray(), q_ff, err_msg=name)
+            np.testing.assert_array_equal(core.q_fa.toarray(), q_fa, err_msg=name)
+            fresh = ConformalSolver(second, constraints, extra=term, method="lu").solve()
+            assert relative_error(solver.solve(), fresh) < 1e-9, name
+            again = ConformalSolver(second, constraints, extra=term).solve()
+            assert relative_error(solver.solve(), again) < 1e-12, name
+    # The caller's extra (not canonical) was copied, not sorted or summed in place.
+    for a, b in ((extra.data, extra_copy.data), (extra.indices, extra_copy.indices),
+                 (extra.indptr, extra_copy.indptr)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_refactorisation_checks_and_does_not_keep_the_caller_s_matrix():
+    mesh, problems = real_problems("hexagon")
+    constraints = problems["border and points"]
+    first = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 85))
+    solver = ConformalSolver(first, constraints)
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 86))
+    expected = ConformalSolver(second, constraints).solve()
+    # Same pattern, not Hermitian: the gathered check rejects it like the general one.
+    skewed = second.copy()
+    upper = np.flatnonzero(np.repeat(np.arange(skewed.shape[0]), np.diff(skewed.indptr))
+                           < skewed.indices)
+    skewed.data[upper[:3]] *= 1.5
+    with pytest.raises(ValueError, match="Hermitian"):
+        solver.refactor(skewed)
+    solver.refactor(second)
+    # The blocks are copies: changing the caller's matrix later changes no solution.
+    second.data[:] = 0.0
+    assert relative_error(solver.solve(), expected) < 1e-12
+
+
+def test_a_pattern_without_mirrored_entries_takes_the_general_check():
+    import scipy.sparse as sp
+
+    mesh, problems = real_problems("square")
+    constraints = problems["sliding border"]
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 87))
+    # One explicit zero above the diagonal without its mirror: Hermitian in value only.
+    coo = matrix.tocoo()
+    asymmetric = sp.coo_matrix((np.r_[coo.data, 0.0], (np.r_[coo.row, 0],
+                                np.r_[coo.col, matrix.shape[0] - 1])), shape=matrix.shape).tocsr()
+    asymmetric.sum_duplicates()
+    assert asymmetric.nnz == matrix.nnz + 1
+    solver = ConformalSolver(asymmetric, constraints)
+    assert solver._blocks.mirror is None
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 88))
+    solver.refactor(second)
+    assert relative_error(solver.solve(), ConformalSolver(second, constraints).solve()) < 1e-12
+
+
+def test_a_singular_matrix_of_the_same_pattern_is_reported_without_the_probe():
+    """Exact zeros on the right half's faces (the same pattern, stored zeros): its inner
+    vertices are free, and the inertia test (or qdldl's zero pivot) reports it."""
+    mesh = mesh_of("square")
+    constraints = sliding_boundary(mesh, 30.0, 40.0)
+    solver = ConformalSolver(conformal_energy_matrix(mesh, FAMILY), constraints)
+    right = mesh.vertices[mesh.faces].mean(axis=1).real > 0.5 * mesh.width
+    matrix = conformal_energy_matrix(mesh, FAMILY, np.where(right, 1e-300, 1.0))
+    matrix.data[np.abs(matrix.data) < 1e-200] = 0.0
+    assert solver._blocks.matches(matrix)
+    with pytest.raises(ValueError, match="singular"):
+        solver.refactor(matrix, probe=False)
+    with pytest.raises(ValueError, match="refactorisation failed"):
+        solver.solve()
