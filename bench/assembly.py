@@ -20,9 +20,10 @@ timed on it for new weights (the weights the whole solve ends with):
 "Before" is the library at the git revision ``--base`` (default: the commit before the
 index maps), its ``energy``, ``solve`` and ``pipeline`` modules compiled from ``git show``
 into modules of their own (the other modules are shared: they did not change), so both
-run in one process. Old and new alternate in every run (the order flips each run: the
-machine's speed drifts); printed are medians over runs, then over photos, in ms, and
-new / old. The largest differences of the matrices and solutions are checked first.
+run in one process. Old and new calls alternate, call by call (who goes first flips each
+time: the machine's speed drifts); printed are medians over every call, then over photos,
+in ms, and new / old. The largest differences of the matrices and solutions are printed
+too.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ import retarget.solve
 #: The last commit before the cached index maps of the energy and the solver.
 BASE = "7dc52bd213bf775d22d7ff8c3eafbd04f5bbda19"
 PIECES = ("energy", "blocks", "refactor", "solve", "round", "whole")
-#: Calls per timing of a round's piece (their mean); the whole solve is timed once.
+#: Calls of each of a round's pieces per run (the whole solve: one).
 REPEATS = 5
 
 
@@ -99,51 +100,56 @@ class Variant:
     weights, timed for ``final`` ones."""
 
     def __init__(self, energy, solve, pipeline, system: tuple, final: np.ndarray):
-        self.energy, self.solve, self.pipeline, self.system = energy, solve, pipeline, system
+        self.modules, self.system, self.final = (energy, solve, pipeline), system, final
         grid, coordinates, weights, constraints, *_rest, line_matrix = system
-        self.final = final
         first = energy.conformal_energy_matrix(grid, coordinates, weights)
         self.solver = solve.ConformalSolver(first, constraints, extra=line_matrix)
         self.matrix = energy.conformal_energy_matrix(grid, coordinates, self.final)
         self.solver.refactor(self.matrix, probe=False)
 
-    def energy_matrix(self):
+    def energy(self):
         grid, coordinates = self.system[:2]
-        return self.energy.conformal_energy_matrix(grid, coordinates, self.final)
+        return self.modules[0].conformal_energy_matrix(grid, coordinates, self.final)
 
     def blocks(self):
         solver = self.solver
         if hasattr(solver, "_blocks"):
             return solver._blocks.split(self.matrix)
-        solver._core._split(self.solve._real_form(self.matrix, solver._extra))
+        solver._core._split(self.modules[1]._real_form(self.matrix, solver._extra))
         return solver._core.q_ff, solver._core.q_fa
 
     def refactor(self):
         self.solver.refactor(self.matrix, probe=False)
 
-    def solved(self):
+    def solve(self):
         return self.solver.solve()
 
     def whole(self):
-        return self.pipeline._solve_without_foldovers(*self.system)[0]
+        return self.modules[2]._solve_without_foldovers(*self.system)[0]
 
 
-def seconds(function, repeats: int) -> float:
+def seconds(function) -> float:
     tic = time.perf_counter()
-    for _ in range(repeats):
-        function()
-    return (time.perf_counter() - tic) / repeats
+    function()
+    return time.perf_counter() - tic
 
 
-def timed_run(path: Variant) -> dict[str, float]:
-    times = {
-        "energy": seconds(path.energy_matrix, REPEATS),
-        "blocks": seconds(path.blocks, REPEATS),
-        "refactor": seconds(path.refactor, REPEATS),
-        "solve": seconds(path.solved, REPEATS),
-        "whole": seconds(path.whole, 1),
-    }
-    times["round"] = times["energy"] + times["refactor"] + times["solve"]
+def timed_pairs(old: Variant, new: Variant, runs: int) -> dict[str, dict[str, list[float]]]:
+    """Seconds of every call of every piece, old and new calls alternating (who goes
+    first flips each time): ``{"old" | "new": {piece: [seconds, ...]}}``."""
+    times: dict[str, dict[str, list[float]]] = {"old": {}, "new": {}}
+    calls = 0
+    for _ in range(runs):
+        for piece in PIECES:
+            if piece == "round":
+                continue
+            for _ in range(1 if piece == "whole" else REPEATS):
+                pair = (("old", old), ("new", new)) if calls % 2 == 0 else (
+                    ("new", new), ("old", old))
+                calls += 1
+                for label, variant in pair:
+                    times[label].setdefault(piece, []).append(
+                        seconds(getattr(variant, piece)))
     return times
 
 
@@ -151,7 +157,7 @@ def differences(old: Variant, new: Variant) -> tuple[float, float]:
     """Largest relative differences of the energy matrices and of the whole solves'
     solutions (which see the matrices' last-bit differences, the duplicates summed in
     another order, through the system's condition number)."""
-    a, b = old.energy_matrix(), new.energy_matrix()
+    a, b = old.energy(), new.energy()
     matrix = abs(a - b).max() / abs(a).max()
     x, y = old.whole(), new.whole()
     return float(matrix), float(np.abs(x - y).max() / np.abs(x).max())
@@ -164,8 +170,9 @@ def main() -> None:
     args = parser.parse_args()
     base = base_modules(args.base)
     new_modules = (retarget.energy, retarget.solve, retarget.pipeline)
-    print(f"old: {args.base[:12]}; medians over {args.runs} interleaved runs, then over "
-          f"photos ({', '.join(PHOTOS)}); ms; pieces the mean of {REPEATS} calls")
+    print(f"old: {args.base[:12]}; medians over {args.runs} runs of {REPEATS} calls per "
+          f"piece (1 of the whole solve), old and new alternating, then over photos "
+          f"({', '.join(PHOTOS)}); ms; round = energy + refactor + solve")
     header = "".join(f"{piece:>22}" for piece in PIECES)
     print(f"{'case':<13}{'vertices':>9}{'rounds':>7}{header}")
     ratios: dict[str, list[float]] = {piece: [] for piece in PIECES}
@@ -178,17 +185,14 @@ def main() -> None:
             old = Variant(base["energy"], base["solve"], base["pipeline"], system, final)
             new = Variant(*new_modules, system, final)
             worst = [max(w, d) for w, d in zip(worst, differences(old, new), strict=True)]
-            runs: dict[str, list[dict[str, float]]] = {"old": [], "new": []}
-            for run in range(args.runs):
-                order = (("old", old), ("new", new)) if run % 2 == 0 else (
-                    ("new", new), ("old", old))
-                for label, path in order:
-                    runs[label].append(timed_run(path))
-            per_photo.append({
-                label: {piece: statistics.median(t[piece] for t in times)
-                        for piece in PIECES}
-                for label, times in runs.items()
-            } | {"rounds": rounds, "vertices": system[0].vertices.shape[0]})
+            medians = {
+                label: {piece: statistics.median(calls) for piece, calls in pieces.items()}
+                for label, pieces in timed_pairs(old, new, args.runs).items()
+            }
+            for pieces in medians.values():
+                pieces["round"] = pieces["energy"] + pieces["refactor"] + pieces["solve"]
+            per_photo.append(medians | {"rounds": rounds,
+                                        "vertices": system[0].vertices.shape[0]})
         cells = []
         for piece in PIECES:
             before = statistics.median(p["old"][piece] for p in per_photo) * 1e3

@@ -22,8 +22,8 @@ Its sparsity pattern depends only on the faces, and its stored entries are a fix
 map of the weights (every face adds ``weight_e`` times the same element entries). The
 pipeline's fold-over rounds assemble it for new weights of one mesh several times per
 image, so the pattern and that map are kept per mesh (:data:`ASSEMBLY_CACHE_SIZE`), and
-an assembly is one sparse product: at 1 MP about a fifth of the COO conversion with its
-sort and duplicate sums.
+an assembly is one sparse product: at 1 MP 0.4 of the time of the COO conversion with
+its sort and duplicate sums.
 """
 
 from __future__ import annotations

@@ -471,8 +471,8 @@ class _QuadraticBlocks:
     maps are found once by pushing entry numbers through the sparse operations (block
     matrix, sum, slicing, conversion), which only move and merge entries, so a
     refactorisation with new face weights gathers its blocks instead of repeating them
-    (at 1 MP about half a millisecond a round). Entries that cancel to zero stay stored:
-    the pattern never depends on the values.
+    (at 1 MP 0.2 ms instead of 0.5 to 0.9 ms a round). Entries that cancel to zero stay
+    stored: the pattern never depends on the values.
 
     The map of every entry to its mirrored one also makes the Hermitian check of a
     matrix of this pattern a gather (:func:`_check_matrix`).
@@ -950,17 +950,11 @@ def _give_back_symbolic(symbolic: _Symbolic) -> None:
             _SYMBOLIC.popitem(last=False)
 
 
-def _row_sum_norm(matrix: sp.csr_matrix | sp.csc_matrix) -> float:
-    """Largest absolute row sum (0 for an empty matrix).
-
-    The product of ``|matrix|`` with ones, as ``abs(matrix).sum(axis=1)`` computes it
-    (the same sums in the same order), without its matrix-typed intermediates: a third of
-    a millisecond at 1 MP, every refactorisation."""
+def _row_sum_norm(matrix: sp.spmatrix) -> float:
+    """Largest absolute row sum (0 for an empty matrix)."""
     if matrix.nnz == 0:
         return 0.0
-    magnitude = type(matrix)((np.abs(matrix.data), matrix.indices, matrix.indptr),
-                             shape=matrix.shape)
-    return float((magnitude @ np.ones(matrix.shape[1])).max())
+    return float(abs(matrix).sum(axis=1).max())
 
 
 def _csc_coordinates(matrix: sp.csc_matrix) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
