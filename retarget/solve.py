@@ -57,6 +57,7 @@ refinement, whose residual then stays large).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import threading
@@ -486,12 +487,10 @@ class _QuadraticBlocks:
         is_complex: bool,
     ):
         nnz = matrix.nnz
+        self.shape = matrix.shape
         self.indptr, self.indices = matrix.indptr.copy(), matrix.indices.copy()
         self._is_complex = is_complex
         numbered = _numbered(matrix, 1)  # entry e carries e + 1: 0 is "no entry"
-        mirrored = numbered.T.tocsr()  # canonical: sorted by the transposed conversion
-        self.mirror = (mirrored.data - 1 if _same_pattern(
-            (mirrored.indptr, mirrored.indices), (self.indptr, self.indices)) else None)
         if is_complex:
             quadratic, parts = numbered, nnz  # the data itself
         else:
@@ -518,13 +517,25 @@ class _QuadraticBlocks:
             # Canonical already (slicing and conversion of a canonical matrix keep it so):
             # this only marks it, no numbers are summed.
             block.sum_duplicates()
-            source = block.data % base - 1
-            added = None
-            if extra is not None:
+            if extra is None:  # every entry is one of the matrix's
+                source, added = block.data - 1, None
+            else:
+                source = block.data % base - 1
+                source[source < 0] = parts
                 extra_entry = block.data // base - 1
                 added = np.where(extra_entry >= 0, extra.data[np.maximum(extra_entry, 0)], 0.0)
-            self._blocks.append((block.shape, block.indptr, block.indices,
-                                 np.where(source >= 0, source, parts), added))
+            self._blocks.append((block.shape, block.indptr, block.indices, source, added))
+
+    @functools.cached_property
+    def mirror(self) -> NDArray[np.int64] | None:
+        """The mirrored entry ``(j, i)`` of every entry ``(i, j)``, or None if the pattern
+        is not symmetric; made when first needed (a refactorisation's check)."""
+        numbered = sp.csr_matrix((np.arange(self.indices.size), self.indices, self.indptr),
+                                 shape=self.shape)
+        mirrored = numbered.T.tocsr()  # canonical: sorted by the transposed conversion
+        if not self.matches(mirrored):
+            return None
+        return mirrored.data
 
     def matches(self, matrix: sp.csr_matrix) -> bool:
         """Whether ``matrix`` (canonical CSR) has the pattern these maps were made for."""
