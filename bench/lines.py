@@ -19,7 +19,8 @@ Per case: the largest line deviation with either setting (and how many lines exc
 setting, and the time of the whole pipeline: ``--runs`` interleaved runs per setting in
 this process, the least of each, as a ratio auto / none. Everything with ``crop="none"``
 (the warp alone, as ``bench/objects.py``) unless ``--crop auto``. The photos go side by
-side (none | auto) to ``--out``.
+side (none | auto) to ``--out``, and with ``--gallery docs/gallery`` as the README's
+``lines_<name>.jpg``.
 """
 
 from __future__ import annotations
@@ -241,6 +242,9 @@ def main() -> None:
     parser.add_argument("--min-length", type=float, default=None, help="line_min_length")
     parser.add_argument("--crop", default="none")
     parser.add_argument("--no-photos", action="store_true", help="generated scenes only")
+    parser.add_argument("--gallery", default=None,
+                        help="also write the photos side by side as lines_<name>.jpg there "
+                             "(the README's gallery: docs/gallery)")
     parser.add_argument("--out", default="bench/out/lines",
                         help="where the photos' side-by-side images (none | auto) go")
     args = parser.parse_args()
@@ -298,6 +302,9 @@ def main() -> None:
         if side_by_side.shape[2] == 3:
             side_by_side = cv2.cvtColor(side_by_side, cv2.COLOR_RGB2BGR)
         cv2.imwrite(str(out / f"{name}_none_auto.png"), side_by_side)
+        if args.gallery:
+            cv2.imwrite(str(pathlib.Path(args.gallery) / f"lines_{name}.jpg"), side_by_side,
+                        [cv2.IMWRITE_JPEG_QUALITY, 80, cv2.IMWRITE_JPEG_OPTIMIZE, 1])
         # Real lines: the segments lines="auto" detects, measured under both maps (a
         # plain resize keeps them straight: their own deviation is 0).
         segments = results["auto"].lines

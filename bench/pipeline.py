@@ -8,7 +8,9 @@ median (over runs, then over photos) of each stage (importance, mesh, solve, ren
 total) and the number of fold-over stiffening rounds, every time as a multiple of a bare
 1 MP ``cv2.remap`` (bilinear, RGB uint8, float32 maps) measured in the same run, and the
 total relative to the 4:3 -> 1:1 case of the same size. Targets (issue 14): each 1 MP case
-within 12x remap and within 1.5x of the 4:3 -> 1:1 case.
+within 12x remap and within 1.5x of the 4:3 -> 1:1 case. The photos of a case have one
+size, so after the first run a job finds its size's geometry and symbolic factorisation
+cached, as in a batch or the service; ``--cold`` clears them before every run.
 """
 
 from __future__ import annotations
@@ -65,13 +67,28 @@ def remap_seconds(runs: int = 50) -> float:
     return statistics.median(times)
 
 
-def time_case(image: np.ndarray, aspect: str, runs: int, crop: str) -> dict[str, float]:
+def clear_size_caches() -> None:
+    """Forget what the library keeps per image size (geometry, assembly plans, symbolic
+    factorisations), so that the next job runs as the first of its size would."""
+    from retarget import energy, pipeline, solve
+
+    pipeline._shared_geometry.cache_clear()
+    with energy._PLANS_LOCK:
+        energy._PLANS.clear()
+    with solve._SYMBOLIC_LOCK:
+        solve._SYMBOLIC.clear()
+
+
+def time_case(image: np.ndarray, aspect: str, runs: int, crop: str,
+              cold: bool = False) -> dict[str, float]:
     """Median stage times (seconds), stiffening rounds and flips of ``retarget`` over runs,
     and ``remap``, the median bare remap measured between the runs (the machine's speed
     drifts within a run, so each case gets its own baseline)."""
     stages: dict[str, list[float]] = {"remap": []}
     for _ in range(runs):
         stages["remap"].append(remap_seconds(9))
+        if cold:
+            clear_size_caches()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             result = retarget(image, aspect=aspect, crop=crop)
@@ -90,11 +107,16 @@ def main() -> None:
     parser.add_argument("--crop", default="auto",
                         help="crop of retarget(): auto (the default), none or a fraction; "
                         "'crop' is the time of the crop candidates' solves")
+    parser.add_argument("--cold", action="store_true",
+                        help="every run as the first of its size: the per-size caches "
+                        "(geometry, assembly, symbolic factorisation) cleared before it")
     args = parser.parse_args()
     # Warm caches (element matrices, JIT, cascades) before anything is timed.
     retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")
+    cold = "; cold (per-size caches cleared before every run)" if args.cold else ""
     print(f"OpenCV threads {cv2.getNumThreads()}; bare 1 MP remap measured between runs; "
-          f"crop={args.crop}; photos {', '.join(PHOTOS)}; medians over {args.runs} runs "
+          f"crop={args.crop}{cold}; "
+          f"photos {', '.join(PHOTOS)}; medians over {args.runs} runs "
           f"(1 MP) / {args.big_runs} (12 MP), then over photos; times in bare remaps")
     header = "".join(f"{s:>11}" for s in STAGES)
     for label, pixels in SIZES:
@@ -106,8 +128,8 @@ def main() -> None:
         reference = None
         for case, ratio, aspect in CASES:
             width, height = source_size(pixels, ratio)
-            per_photo = [time_case(photo(name, width, height), aspect, runs, args.crop)
-                         for name in PHOTOS]
+            per_photo = [time_case(photo(name, width, height), aspect, runs, args.crop,
+                                   args.cold) for name in PHOTOS]
             median = {k: statistics.median(p[k] for p in per_photo) for k in per_photo[0]}
             remap = median["remap"]
             relative = median["total"] / remap

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import copy
 import dataclasses
+import functools
 import math
 import re
 import time
@@ -191,6 +193,51 @@ class RetargetResult:
     base_weights: NDArray[np.float64] | None = None
     face_importance: NDArray[np.float64] | None = None
     face_protection: NDArray[np.float64] | None = None
+
+
+#: Geometries (mesh, border constraints, face of each map pixel) kept for reuse: they
+#: depend on the sizes only, and a batch, the service or the crop candidates of images of
+#: one size ask for the same ones (9.5 ms of a 1 MP job, a third of what the warp alone
+#: adds to the cues when threads=1).
+GEOMETRY_CACHE_SIZE = 8
+
+
+def _geometry(
+    kind: str,
+    cols: int,
+    rows: int,
+    edge: float,
+    out_width: int,
+    out_height: int,
+    coordinates: str,
+    boundary: str,
+    map_shape: tuple[int, int],
+) -> tuple[Mesh, Constraints, NDArray[np.intp]]:
+    """The mesh of the input, its border constraints onto the output and the face of every
+    importance-map pixel: copies of a cached computation, so that a caller may change them
+    without changing the next job's."""
+    return copy.deepcopy(_shared_geometry(kind, cols, rows, edge, out_width, out_height,
+                                          coordinates, boundary, map_shape))
+
+
+@functools.lru_cache(maxsize=GEOMETRY_CACHE_SIZE)
+def _shared_geometry(
+    kind: str,
+    cols: int,
+    rows: int,
+    edge: float,
+    out_width: int,
+    out_height: int,
+    coordinates: str,
+    boundary: str,
+    map_shape: tuple[int, int],
+) -> tuple[Mesh, Constraints, NDArray[np.intp]]:
+    grid = regular_mesh(kind, float(cols), float(rows), edge)
+    if boundary == "sliding":
+        constraints = sliding_border(grid, float(out_width), float(out_height), coordinates)
+    else:
+        constraints = stretched_boundary(grid, float(out_width), float(out_height))
+    return grid, constraints, map_pixel_faces(grid, map_shape)
 
 
 def base_face_weights(
@@ -375,16 +422,11 @@ def retarget(
         """The mesh, the boundary constraints and the face of every importance-map pixel:
         none of them depends on the importance values."""
         tic = time.perf_counter()
-        grid = regular_mesh(mesh, float(cols), float(rows), edge)
-        if boundary == "sliding":
-            constraints = sliding_border(grid, float(out_width), float(out_height),
-                                         coordinates)
-        else:
-            constraints = stretched_boundary(grid, float(out_width), float(out_height))
+        grid, constraints, pixel_faces = _geometry(
+            mesh, cols, rows, edge, out_width, out_height, coordinates, boundary, map_shape)
         if handles is not None:
             constraints = combine_constraints(
                 constraints, handle_constraints(grid, handles, coordinates))
-        pixel_faces = map_pixel_faces(grid, map_shape)
         return grid, constraints, pixel_faces, time.perf_counter() - tic
 
     # With more than one thread, build the geometry (numpy, mostly holding the GIL) while

@@ -217,3 +217,35 @@ def test_validation(kwargs, message):
         warnings.simplefilter("ignore")
         with pytest.raises(ValueError, match=message):
             retarget(image, **args)
+
+
+def test_cached_geometry_is_a_fresh_computation_and_not_shared():
+    # The geometry of a size is computed once and handed out as copies: equal to a fresh
+    # computation, and changing one job's mesh or constraints does not change the next's.
+    from retarget import pipeline
+    from retarget.constraints import sliding_border
+    from retarget.importance import map_pixel_faces
+    from retarget.mesh import regular_mesh
+
+    args = ("hexagon", 300, 200, default_cell(300, 200), 200, 200, "mean_value", "sliding",
+            (200, 300))
+    pipeline._shared_geometry.cache_clear()
+    first = pipeline._geometry(*args)
+    grid = regular_mesh("hexagon", 300.0, 200.0, args[3])
+    expected = (grid, sliding_border(grid, 200.0, 200.0, "mean_value"),
+                map_pixel_faces(grid, (200, 300)))
+    np.testing.assert_array_equal(first[0].vertices, expected[0].vertices)
+    np.testing.assert_array_equal(first[0].faces, expected[0].faces)
+    assert (first[1].row_operator != expected[1].row_operator).nnz == 0
+    np.testing.assert_array_equal(first[1].row_values, expected[1].row_values)
+    np.testing.assert_array_equal(first[2], expected[2])
+    first[0].vertices[:] = 0
+    first[1].row_values[:] = -1
+    first[1].row_operator.data[:] = 0
+    first[2][:] = -1
+    again = pipeline._geometry(*args)
+    assert pipeline._shared_geometry.cache_info().hits == 1
+    np.testing.assert_array_equal(again[0].vertices, expected[0].vertices)
+    np.testing.assert_array_equal(again[1].row_values, expected[1].row_values)
+    assert (again[1].row_operator != expected[1].row_operator).nnz == 0
+    np.testing.assert_array_equal(again[2], expected[2])
