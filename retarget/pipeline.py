@@ -202,22 +202,10 @@ class RetargetResult:
 GEOMETRY_CACHE_SIZE = 8
 
 
-def _geometry(
-    kind: str,
-    cols: int,
-    rows: int,
-    edge: float,
-    out_width: int,
-    out_height: int,
-    coordinates: str,
-    boundary: str,
-    map_shape: tuple[int, int],
-) -> tuple[Mesh, Constraints, NDArray[np.intp]]:
-    """The mesh of the input, its border constraints onto the output and the face of every
-    importance-map pixel: copies of a cached computation, so that a caller may change them
+def _geometry(*size: Any) -> tuple[Mesh, Constraints, NDArray[np.intp]]:
+    """:func:`_shared_geometry` of these arguments, as copies: a caller may change them
     without changing the next job's."""
-    return copy.deepcopy(_shared_geometry(kind, cols, rows, edge, out_width, out_height,
-                                          coordinates, boundary, map_shape))
+    return copy.deepcopy(_shared_geometry(*size))
 
 
 @functools.lru_cache(maxsize=GEOMETRY_CACHE_SIZE)
@@ -232,6 +220,10 @@ def _shared_geometry(
     boundary: str,
     map_shape: tuple[int, int],
 ) -> tuple[Mesh, Constraints, NDArray[np.intp]]:
+    """The mesh of the input (``kind``, ``cols`` x ``rows``, ``edge``), its border
+    constraints onto the output (``boundary``, ``coordinates``) and the face of every
+    pixel of a ``map_shape`` importance map; cached, shared: callers take
+    :func:`_geometry`'s copies."""
     grid = regular_mesh(kind, float(cols), float(rows), edge)
     if boundary == "sliding":
         constraints = sliding_border(grid, float(out_width), float(out_height), coordinates)
