@@ -53,7 +53,7 @@ from retarget.constraints import (
 from retarget.energy import conformal_energy_matrix
 from retarget.importance import DEFAULT_GAMMA, squeeze_floor
 from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
-from retarget.lines import line_bending, line_energy_matrix
+from retarget.lines import line_bending
 from retarget.pipeline import (
     REWEIGHT_PROBE_SPREAD,
     Handles,
@@ -67,6 +67,7 @@ from retarget.pipeline import (
     base_face_weights,
     check_points,
     handle_constraints,
+    line_term,
     retarget,
     target_size,
 )
@@ -152,9 +153,10 @@ class Retargeter:
         self._gamma = float(options.get("gamma", DEFAULT_GAMMA))
         self._floor = float(self.result.diagnostics["floor"])
         # The line-bending term of the prepared call (the pipeline's, from its segments);
-        # it depends on the output size through the plain stretch (_constraints_for).
+        # it depends on the output size through the warp it is measured on
+        # (_constraints_for makes it for every size).
         self._line_weight = float(options.get("line_weight", DEFAULT_LINE_WEIGHT))
-        self._line_matrix = self._line_term(self.size)
+        self._line_matrix: sp.csr_matrix | None = None
         self._frame_size: tuple[int, int] | None = None
         self._frame: Constraints | None = None
         self._constraints: Constraints | None = None
@@ -364,13 +366,13 @@ class Retargeter:
         self._factors.clear()
 
     def _line_term(self, out_size: tuple[int, int]) -> sp.csr_matrix | None:
-        """The prepared call's line-bending term for an output of ``out_size``."""
-        mesh = self.result.mesh
+        """The prepared call's line-bending term for an output of ``out_size``, as a fresh
+        call makes it (:func:`~retarget.pipeline.line_term`: on the warp of the current
+        frame and base weights)."""
         if not self.result.lines.shape[0] or self._line_weight == 0:
             return None
-        stretch = (out_size[0] / mesh.width, out_size[1] / mesh.height)
-        return line_energy_matrix(mesh, self.result.lines, self._coordinates,
-                                  self._line_weight, stretch=stretch)
+        return line_term(self.result.mesh, self.result.lines, self._coordinates,
+                         self._line_weight, self._frame, self._base_weights, out_size)
 
     def _constraints_for(self, handles: Handles | None, out_size: tuple[int, int]) -> bool:
         """Make the constraints of these handles current; True if that factorised anew.
@@ -384,10 +386,11 @@ class Retargeter:
             self._frame = (sliding_border(mesh, width, height, self._coordinates)
                            if self._boundary == "sliding" else
                            stretched_boundary(mesh, width, height))
-            if self._line_matrix is not None and self._frame_size is not None:
-                # The bending term measures across each line's plainly stretched
-                # direction: a new size is a new matrix, factorised afresh.
-                self._line_matrix = self._line_term(out_size)
+            line_matrix = self._line_term(out_size)
+            if line_matrix is not None:
+                # The bending term measures across each line's image in the warp of
+                # this size: a new matrix, factorised afresh.
+                self._line_matrix = line_matrix
                 self._factors.clear()
             self._frame_size = out_size
         # The rows depend on the handles' sources and on which axes are pinned only.

@@ -68,6 +68,7 @@ from retarget.mesh import Mesh
 
 __all__ = [
     "LINE_MODES",
+    "BendRows",
     "check_lines",
     "check_lines_mode",
     "detect_lines",
@@ -405,6 +406,7 @@ def line_energy_matrix(
     weight: float = DEFAULT_WEIGHT,
     *,
     stretch: tuple[float, float] = (1.0, 1.0),
+    directions: ArrayLike | None = None,
 ) -> sp.csr_matrix:
     """The bending energy of the segments as a real ``(2V, 2V)`` PSD matrix.
 
@@ -428,51 +430,133 @@ def line_energy_matrix(
         Scale factors ``(sx, sy)`` of the plain stretch the warp is close to (output over
         input size): the bend is measured across ``diag(sx, sy) (q - p)``. ``(1, 1)``
         measures across the source segment.
+    directions : (N,) complex array, optional
+        The direction of each segment's image to measure across instead (finite,
+        non-zero), e.g. in a first solve (:func:`retarget.pipeline.line_term`).
 
     Returns
     -------
     matrix : (2V, 2V) float sparse csr matrix
         Symmetric positive semi-definite; zero on every real affine map.
     """
-    if isinstance(weight, bool) or not math.isfinite(weight) or weight < 0:
-        raise ValueError(f"weight must be a finite number >= 0, got {weight!r}")
     sx, sy = (float(v) for v in stretch)
     if not (math.isfinite(sx) and math.isfinite(sy) and sx > 0 and sy > 0):
         raise ValueError(f"stretch must be two positive factors, got {stretch!r}")
-    count = mesh.vertices.shape[0]
     seg = _segments(segments)
-    seg = seg[np.abs(seg[:, 1] - seg[:, 0]) > 1e-9 * mesh.edge]
-    if seg.shape[0] == 0 or weight == 0:
-        return sp.csr_matrix((2 * count, 2 * count))
-    operator, start, _ = line_operator(mesh, seg, coordinates)
-    counts = np.diff(start)
-    owner = np.repeat(np.arange(seg.shape[0]), counts - 2)
-    # Middle sample of every second difference, in global sample numbering.
-    interior = np.ones(start[-1], dtype=bool)
-    interior[start[:-1]] = interior[start[1:] - 1] = False
-    middle = np.flatnonzero(interior)
-    spacing = np.abs(seg[:, 1] - seg[:, 0]) / (counts - 1)
-    scale = math.sqrt(weight * mesh.face_area) / spacing[owner]
-    vector = seg[:, 1] - seg[:, 0]
-    image = vector.real * sx + 1j * vector.imag * sy
-    normal = (1j * image / np.abs(image))[owner]
-    # The rows R (one per second difference, on [Re w; Im w]) assembled at once from the
-    # three samples' barycentric rows (COO, duplicates summed), then M = R^T R.
-    indptr, indices, data = operator.indptr, operator.indices, operator.data
-    samples = np.stack([middle - 1, middle, middle + 1], axis=1).ravel()
-    width = indptr[samples + 1] - indptr[samples]
-    entry = np.repeat(indptr[samples] - np.cumsum(width) + width, width) + np.arange(
-        width.sum())
-    row = np.repeat(np.repeat(np.arange(middle.size), 3), width)
-    coefficient = np.repeat((scale[:, None] * np.array([1.0, -2.0, 1.0])).ravel(), width)
-    value = coefficient * data[entry]
-    rows = sp.csr_matrix(
-        (np.concatenate([value * normal.real[row], value * normal.imag[row]]),
-         (np.concatenate([row, row]), np.concatenate([indices[entry],
-                                                      indices[entry] + count]))),
-        shape=(middle.size, 2 * count))
-    matrix = (rows.T @ rows).tocsr()
-    return ((matrix + matrix.T) * 0.5).tocsr()  # exactly symmetric
+    if directions is None:
+        vector = seg[:, 1] - seg[:, 0]
+        image = vector.real * sx + 1j * vector.imag * sy
+    else:
+        image = np.asarray(directions, dtype=np.complex128).reshape(-1)
+        if image.shape != (seg.shape[0],):
+            raise ValueError(f"directions must have shape ({seg.shape[0]},), got "
+                             f"{np.shape(directions)}")
+    return BendRows(mesh, seg, coordinates, weight).matrix(image)
+
+
+class BendRows:
+    """The second differences of :func:`line_energy_matrix` before their projection.
+
+    The rows ``R`` of the term are ``n . d_k`` for the second differences ``d_k`` of the
+    samples' images; everything but the normals ``n`` (sampling, barycentric rows,
+    scale) is made once here, so that terms across other directions of the same
+    segments (:func:`retarget.pipeline.line_term` measures twice) cost three sparse
+    products. Every matrix has the same stored pattern whatever the directions (a
+    horizontal line's normal has no x part, and a product of zeros is otherwise not
+    stored), so the solver's symbolic factorisation serves every direction.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    segments : (N, 2) complex array
+        Endpoints; zero-length segments are skipped (their directions are ignored).
+    coordinates : str
+    weight : float
+        Of the term, >= 0.
+    """
+
+    def __init__(self, mesh: Mesh, segments: ArrayLike, coordinates: str, weight: float):
+        if isinstance(weight, bool) or not math.isfinite(weight) or weight < 0:
+            raise ValueError(f"weight must be a finite number >= 0, got {weight!r}")
+        self._count = mesh.vertices.shape[0]
+        seg = _segments(segments)
+        self._kept = np.abs(seg[:, 1] - seg[:, 0]) > 1e-9 * mesh.edge
+        seg = seg[self._kept]
+        self._empty = seg.shape[0] == 0 or weight == 0
+        if self._empty:
+            return
+        operator, start, _ = line_operator(mesh, seg, coordinates)
+        counts = np.diff(start)
+        owner = np.repeat(np.arange(seg.shape[0]), counts - 2)
+        # Middle sample of every second difference, in global sample numbering.
+        interior = np.ones(start[-1], dtype=bool)
+        interior[start[:-1]] = interior[start[1:] - 1] = False
+        middle = np.flatnonzero(interior)
+        spacing = np.abs(seg[:, 1] - seg[:, 0]) / (counts - 1)
+        scale = math.sqrt(weight * mesh.face_area) / spacing[owner]
+        # The second differences' barycentric rows D (one per second difference, over
+        # the V vertices), assembled from the three samples' rows (COO, duplicates
+        # summed). R = [diag(n.real) D, diag(n.imag) D] on [Re w; Im w], so
+        # R^T R = [[D^T X D, D^T Y D], [D^T Y D, D^T Z D]] for the diagonals X, Y, Z of
+        # n.real^2, n.real n.imag and n.imag^2 over the rows: each block's entries are
+        # (sum over rows k of D_ki D_kj times the row's factor), a fixed matrix ``pairs``
+        # (entry of D^T D x row) times the factors.
+        indptr, indices, data = operator.indptr, operator.indices, operator.data
+        samples = np.stack([middle - 1, middle, middle + 1], axis=1).ravel()
+        width = indptr[samples + 1] - indptr[samples]
+        entry = np.repeat(indptr[samples] - np.cumsum(width) + width, width) + np.arange(
+            width.sum())
+        row = np.repeat(np.repeat(np.arange(middle.size), 3), width)
+        coefficient = np.repeat((scale[:, None] * np.array([1.0, -2.0, 1.0])).ravel(), width)
+        count = self._count
+        differences = sp.csr_matrix((coefficient * data[entry], (row, indices[entry])),
+                                    shape=(middle.size, count))
+        differences.sum_duplicates()
+        # Every pair (a, b) of entries of a row of D: D_ka D_kb at (column a, column b).
+        per_row = np.diff(differences.indptr)
+        first = np.repeat(differences.indptr[:-1], per_row)  # row start of each entry
+        pair_count = np.repeat(per_row, per_row)  # partners of each entry
+        left = np.repeat(np.arange(differences.nnz), pair_count)
+        start_of = np.repeat(np.cumsum(pair_count) - pair_count, pair_count)
+        right = np.repeat(first, pair_count) + np.arange(left.size) - start_of
+        keys = (differences.indices[left].astype(np.int64) * count
+                + differences.indices[right])
+        block_keys, slot = np.unique(keys, return_inverse=True)
+        pair_row = np.repeat(np.repeat(np.arange(middle.size), per_row), pair_count)
+        self._pairs = sp.csr_matrix(
+            (differences.data[left] * differences.data[right], (slot.ravel(), pair_row)),
+            shape=(block_keys.size, middle.size))
+        # The (2V, 2V) pattern: the four blocks at the same pattern, in CSR order.
+        block_row, block_column = block_keys // count, block_keys % count
+        full_row = np.concatenate([block_row, block_row, block_row + count,
+                                   block_row + count])
+        full_column = np.concatenate([block_column, block_column + count, block_column,
+                                      block_column + count])
+        self._order = np.argsort(full_row * (2 * count) + full_column, kind="stable")
+        self._indices = full_column[self._order].astype(np.int32)
+        self._indptr = np.searchsorted(full_row[self._order],
+                                       np.arange(2 * count + 1)).astype(np.int32)
+        self._segment_of_row = owner
+
+    def matrix(self, directions: NDArray[np.complex128]) -> sp.csr_matrix:
+        """``R^T R`` for the normals of these directions, one per segment (all given,
+        zero-length ones too): (2V, 2V) symmetric PSD, exactly symmetric, with the same
+        stored pattern for every direction (explicit zeros kept)."""
+        size = 2 * self._count
+        if self._empty:
+            return sp.csr_matrix((size, size))
+        image = np.asarray(directions, dtype=np.complex128)[self._kept]
+        if not np.all(np.isfinite(image)) or np.any(image == 0):
+            raise ValueError("directions must be finite and non-zero")
+        normal = (1j * image / np.abs(image))[self._segment_of_row]
+        xx = self._pairs @ (normal.real * normal.real)
+        xy = self._pairs @ (normal.real * normal.imag)
+        yy = self._pairs @ (normal.imag * normal.imag)
+        data = np.concatenate([xx, xy, xy, yy])[self._order]
+        matrix = sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
+                               shape=(size, size))
+        matrix.has_canonical_format = True
+        return matrix
 
 
 def line_bending(

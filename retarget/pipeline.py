@@ -73,10 +73,10 @@ from retarget.lines import DEFAULT_MIN_LENGTH as DEFAULT_LINE_MIN_LENGTH
 from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
 from retarget.lines import (
     MAX_LINES,
+    BendRows,
     check_lines,
     find_segments,
     line_bending,
-    line_energy_matrix,
     outside_objects,
 )
 from retarget.mesh import MESH_KINDS, Mesh, locate, regular_mesh
@@ -410,16 +410,17 @@ def retarget(
     map_side = int(max(256, math.ceil(MAP_PIXELS_PER_CELL * max(rows, cols) / edge)))
     map_shape = working_shape(source.shape, map_side)
 
-    def geometry() -> tuple[Mesh, Constraints, NDArray[np.intp], float]:
-        """The mesh, the boundary constraints and the face of every importance-map pixel:
-        none of them depends on the importance values."""
+    def geometry() -> tuple[Mesh, Constraints, Constraints, NDArray[np.intp], float]:
+        """The mesh, the boundary constraints (alone, and with the handles) and the face
+        of every importance-map pixel: none of them depends on the importance values."""
         tic = time.perf_counter()
-        grid, constraints, pixel_faces = _geometry(
+        grid, frame, pixel_faces = _geometry(
             mesh, cols, rows, edge, out_width, out_height, coordinates, boundary, map_shape)
+        constraints = frame
         if handles is not None:
             constraints = combine_constraints(
-                constraints, handle_constraints(grid, handles, coordinates))
-        return grid, constraints, pixel_faces, time.perf_counter() - tic
+                frame, handle_constraints(grid, handles, coordinates))
+        return grid, frame, constraints, pixel_faces, time.perf_counter() - tic
 
     # With more than one thread, build the geometry (numpy, mostly holding the GIL) while
     # the image is shrunk and the importance cues run (OpenCV, which releases it): about
@@ -441,7 +442,7 @@ def retarget(
         )
         importance_small = layers.importance
         timings["importance"] = time.perf_counter() - tic
-        grid, constraints, pixel_faces, geometry_seconds = (
+        grid, frame, constraints, pixel_faces, geometry_seconds = (
             pending.result() if pending is not None else geometry())
 
     tic = time.perf_counter()
@@ -463,7 +464,7 @@ def retarget(
     found = (found_lines.result() if found_lines is not None else
              find_segments(small, line_min_length) if use_lines else None)
     segments, line_matrix = _line_term(found, importance_small, grid, coordinates,
-                                       line_weight, (out_width / cols, out_height / rows))
+                                       line_weight, frame, weights, (out_width, out_height))
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     base_weights = weights
@@ -1003,11 +1004,13 @@ def _line_term(
     grid: Mesh,
     coordinates: str,
     weight: float,
-    stretch: tuple[float, float],
+    frame: Constraints,
+    weights: NDArray[np.float64],
+    out_size: tuple[int, int],
 ) -> tuple[NDArray[np.complex128], sp.csr_matrix | None]:
     """The segments found in the working image (:func:`retarget.lines.find_segments`)
     outside objects, in area coordinates of the mesh, and their bending term
-    (:mod:`retarget.lines`); none when ``found`` is None (``lines="none"``)."""
+    (:func:`line_term`); none when ``found`` is None (``lines="none"``)."""
     if found is None:
         return np.zeros((0, 2), np.complex128), None
     found = outside_objects(found, importance, OBJECT_LEVEL)[:MAX_LINES]
@@ -1017,7 +1020,66 @@ def _line_term(
     segments = area.real * scale_x + 1j * area.imag * scale_y
     if segments.shape[0] == 0 or weight == 0:
         return segments, None
-    return segments, line_energy_matrix(grid, segments, coordinates, weight, stretch=stretch)
+    return segments, line_term(grid, segments, coordinates, weight, frame, weights, out_size)
+
+
+def line_term(
+    grid: Mesh,
+    segments: NDArray[np.complex128],
+    coordinates: str,
+    weight: float,
+    frame: Constraints,
+    weights: NDArray[np.float64],
+    out_size: tuple[int, int],
+) -> sp.csr_matrix:
+    """The bending term of ``segments`` measured across their images in the warp.
+
+    :func:`~retarget.lines.line_energy_matrix` measures the bend across a fixed direction
+    per line (the term stays quadratic): the lines' images under the plain stretch would
+    leave a bow where the warp turns a line, since an uneven stretch along it is then
+    partly across the measured direction. So the warp is solved once with that term
+    (the border ``frame`` without handles, the ``weights`` before any fold-over round:
+    what :class:`~retarget.interactive.Retargeter` has at hand for every update), and
+    the term is made again across each line's image there, one Gauss-Newton step of
+    straightness. On the 60 generated cases of ``bench/lines.py`` this took the lines
+    more than 1 px off straight from 58 to 40 of 144, for one more solve.
+
+    Parameters
+    ----------
+    grid : Mesh
+    segments : (N, 2) complex array
+        Endpoints in area coordinates of the input.
+    coordinates : str
+    weight : float
+        Of the term, > 0.
+    frame : Constraints
+        The border constraints onto the output.
+    weights : (F,) float array
+        Face weights of the first solve.
+    out_size : (int, int)
+        ``(W', H')``.
+
+    Returns
+    -------
+    matrix : (2V, 2V) real sparse matrix
+    """
+    bends = BendRows(grid, segments, coordinates, weight)
+    vector = segments[:, 1] - segments[:, 0]
+    stretched = (vector.real * out_size[0] / grid.width
+                 + 1j * vector.imag * out_size[1] / grid.height)
+    # Only the directions are read from this solve: the system solved with the result's
+    # term has the same null space (the border's) and is probed and checked itself.
+    first = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), frame,
+                            extra=bends.matrix(stretched), probe=False).solve()
+    ends = point_constraints(grid, segments.ravel(), segments.ravel(), coordinates).operator
+    images = (ends @ first).reshape(-1, 2)
+    directions = images[:, 1] - images[:, 0]
+    # A line squeezed to (nearly) a point has no direction of its own: the plain one.
+    directions = np.where(np.abs(directions) > 1e-9 * np.abs(stretched), directions,
+                          stretched)
+    return bends.matrix(directions)
+
+
 # ------------------------------------------------------------------ handles (points)
 
 #: ``[((x, y), (x', y')), ...]``, one target coordinate possibly None.

@@ -126,6 +126,9 @@ class ConformalSolver:
         A symmetric PSD quadratic term on ``[Re w; Im w]`` added to the real form of
         ``matrix`` (e.g. :func:`retarget.lines.line_energy_matrix`, which is real but not
         complex linear); real problems only. Kept by :meth:`refactor`.
+    probe : bool
+        Run the condition probe (see :meth:`refactor`); ``False`` only where the solution
+        is not the answer, or another system with the same null space is probed.
 
     Raises
     ------
@@ -147,6 +150,8 @@ class ConformalSolver:
         constraints: Constraints,
         method: str = "auto",
         extra: sp.spmatrix | None = None,
+        *,
+        probe: bool = True,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -225,7 +230,7 @@ class ConformalSolver:
         self._fixed = fixed
         self._blocks = _QuadraticBlocks(self._matrix, self._extra, fixed, self.is_complex)
         self._core = _EliminatedKKT(*self._blocks.split(self._matrix), self._blocks.free,
-                                    fixed, sp.csr_matrix(rows), method)
+                                    fixed, sp.csr_matrix(rows), method, probe)
         self._schur: NDArray[np.complex128] | None = None
 
     @property
@@ -585,6 +590,7 @@ class _EliminatedKKT:
         fixed: NDArray[np.intp],
         rows: sp.csr_matrix,
         method: str = "auto",
+        probe: bool = True,
     ):
         self.free = free
         self.fixed = fixed
@@ -612,11 +618,11 @@ class _EliminatedKKT:
         self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = None
         if self.method == "ldl":
             try:
-                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f)
+                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f, probe)
             except _InaccurateLDL as error:
                 self._fall_back_to_lu(error)
         else:
-            self.factor = _SuperLUKKT(self.q_ff, self.g_f)
+            self.factor = _SuperLUKKT(self.q_ff, self.g_f, probe)
 
     @property
     def fell_back(self) -> bool:
@@ -769,7 +775,7 @@ class _QuasiDefiniteLDL:
     ``[[H, G^T], [G, 0]] [x; mu] = [b + rho G^T g; g]``, the system refined against.
     """
 
-    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix):
+    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix, probe: bool = True):
         n, rows = q_ff.shape[0], g_f.shape[0]
         self._n = n
         self._g = g_f
@@ -785,7 +791,7 @@ class _QuasiDefiniteLDL:
         self._key = _pattern_key(q_ff, g_f)
         self._symbolic = _take_symbolic(self._key) or _Symbolic(self._key)
         weakref.finalize(self, _give_back_symbolic, self._symbolic)
-        self.refactor(q_ff)
+        self.refactor(q_ff, probe)
 
     def refactor(self, q_ff: sp.csc_matrix, probe: bool = True) -> None:
         """Factorise for a new Q; numeric only if its pattern matches the last one. After

@@ -10,6 +10,7 @@ import pytest
 from retarget.constraints import point_constraints, sliding_border
 from retarget.energy import conformal_energy_matrix
 from retarget.lines import (
+    BendRows,
     check_lines,
     detect_lines,
     line_bending,
@@ -281,6 +282,12 @@ def test_merge_joins_collinear_pieces_only():
     (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, weight=-1.0), "weight"),
     (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, stretch=(0.0, 1.0)),
      "stretch"),
+    (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, directions=[1j, 1]),
+     "directions"),
+    (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS, directions=[1j, 0, 1]),
+     "directions"),
+    (lambda: line_energy_matrix(small_mesh("square"), SEGMENTS,
+                                directions=[1j, np.nan, 1]), "directions"),
 ])
 def test_bad_values_name_the_parameter(call, name):
     with pytest.raises(ValueError, match=rf"^{name} "):
@@ -333,3 +340,48 @@ def test_with_a_stretch_still_psd_zero_on_affine_maps_same_null_space(kind):
     q = _real_form(conformal_energy_matrix(mesh, "mean_value")).toarray()
     top = np.linalg.eigvalsh(q).max()
     assert np.sum(np.abs(np.linalg.eigvalsh(q + dense)) <= 1e-9 * top) == 4
+
+
+# ------------------------------------------------------------ directions of one's own
+
+
+def second_difference_rows(mesh, segments, directions, weight):
+    """The rows R of the term, one second difference at a time (the reference)."""
+    operator, start, _ = line_operator(mesh, segments)
+    rows = []
+    for k, direction in enumerate(directions):
+        normal = 1j * direction / abs(direction)
+        spacing = abs(segments[k, 1] - segments[k, 0]) / (start[k + 1] - start[k] - 1)
+        scale = np.sqrt(weight * mesh.face_area) / spacing
+        for i in range(start[k] + 1, start[k + 1] - 1):
+            d = (operator[i - 1] - 2 * operator[i] + operator[i + 1]).toarray().ravel()
+            rows.append(scale * np.concatenate([normal.real * d, normal.imag * d]))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_measured_across_any_directions_the_term_is_r_transpose_r_on_one_pattern(kind):
+    # One BendRows serves any directions: R^T R of the rows built one by one, exactly
+    # symmetric, on the same stored pattern (a horizontal and a vertical line included,
+    # whose normals have a zero part), and the plain stretch's directions give the
+    # stretch's term.
+    mesh = small_mesh(kind)
+    segments = np.concatenate([SEGMENTS, [[5 + 60j, 115 + 60j], [30 + 5j, 30 + 85j]]])
+    bends = BendRows(mesh, segments, "mean_value", 5.0)
+    vector = segments[:, 1] - segments[:, 0]
+    turned = vector * np.exp(0.4j)
+    patterns = set()
+    for directions in (vector, turned, 0.6 * vector.real + 1.2j * vector.imag):
+        matrix = bends.matrix(directions)
+        rows = second_difference_rows(mesh, segments, directions, 5.0)
+        expected = rows.T @ rows
+        scale = np.abs(expected).max()
+        assert np.abs(matrix.toarray() - expected).max() <= 1e-12 * scale
+        assert (matrix != matrix.T).nnz == 0
+        patterns.add((matrix.indptr.tobytes(), matrix.indices.tobytes()))
+    assert len(patterns) == 1
+    stretched = line_energy_matrix(mesh, segments, weight=5.0, stretch=(0.6, 1.2))
+    given = line_energy_matrix(mesh, segments, weight=5.0,
+                               directions=0.6 * vector.real + 1.2j * vector.imag)
+    assert np.abs((stretched - given).toarray()).max() <= 1e-12 * np.abs(
+        stretched.toarray()).max()

@@ -154,3 +154,38 @@ def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
     for k in range(1, len(masks) + 1):
         before, after = (objects.proportion_change(labels == k, w == k) for w in warped)
         assert after - before <= 0.01
+
+
+def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bows():
+    """bench/lines.py's random scene 1 at 320 x 320 -> 16:9 (lines away from and near two
+    disks). Measured across the lines' images under the plain stretch, the warp turns
+    them and their uneven stretch shows across: 6.3 px at most; measured across their
+    images in a first solve (line_term), 1.4 px. The pipeline solves with that term."""
+    from conftest import bench_module
+
+    from retarget.constraints import sliding_border
+    from retarget.energy import conformal_energy_matrix
+    from retarget.lines import DEFAULT_WEIGHT, line_energy_matrix
+    from retarget.pipeline import line_term
+    from retarget.solve import ConformalSolver
+
+    _, image, _, _ = next(bench_module("lines").random_scenes(320, 320, range(1, 2)))
+    result = run(image, aspect="16:9", crop="none", lines="auto")
+    mesh, segments = result.mesh, result.lines
+    width, height = result.image.shape[1], result.image.shape[0]
+    frame = sliding_border(mesh, float(width), float(height))
+    # The term is made on the warp of the base weights; the answer is solved with it
+    # and the weights the fold-over rounds ended with.
+    energy = conformal_energy_matrix(mesh, "mean_value", result.weights)
+    plain = line_energy_matrix(mesh, segments, weight=DEFAULT_WEIGHT,
+                               stretch=(width / mesh.width, height / mesh.height))
+    measured = line_term(mesh, segments, "mean_value", DEFAULT_WEIGHT, frame,
+                         result.base_weights, (width, height))
+    bows = {}
+    for name, term in (("plain", plain), ("measured", measured)):
+        deformed = ConformalSolver(energy, frame, extra=term).solve()
+        bows[name] = line_bending(mesh, deformed, segments).max()
+        if name == "measured":
+            assert np.abs(deformed - result.deformed).max() <= 1e-9 * width
+    assert bows["measured"] <= 0.5 * bows["plain"]
+    assert bows["plain"] > 4.0
