@@ -1042,7 +1042,7 @@ def line_term(
     what :class:`~retarget.interactive.Retargeter` has at hand for every update), and
     the term is made again across each line's image there, one Gauss-Newton step of
     straightness. On the 60 generated cases of ``bench/lines.py`` this took the lines
-    more than 1 px off straight from 58 to 40 of 144, for one more solve.
+    more than 1 px off straight from 58 to 43 of 144, for one more solve.
 
     Parameters
     ----------
