@@ -35,7 +35,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
-from pipeline import CASES, PHOTOS, photo, source_size
+from pipeline import CASES, PHOTOS, clear_size_caches, photo, source_size
 
 from retarget.pipeline import retarget, target_size
 
@@ -43,9 +43,13 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 JOBS = 2
 
 
-def median_seconds(function, runs: int) -> float:
+def median_seconds(function, runs: int, before=None) -> float:
+    """Median seconds of ``function()`` over ``runs`` calls, ``before()`` untimed ahead of
+    each."""
     times = []
     for _ in range(runs):
+        if before is not None:
+            before()
         tic = time.perf_counter()
         function()
         times.append(time.perf_counter() - tic)
@@ -75,14 +79,15 @@ def imagemagick() -> list[str] | None:
 
 
 def in_process(images: dict[str, np.ndarray], aspect: str, runs: int, seam_runs: int,
-               seam: bool) -> tuple[float, float | None]:
-    """Median over photos of retarget's and seam-carving's median seconds per image."""
+               seam: bool, cold: bool = False) -> tuple[float, float | None]:
+    """Median over photos of retarget's and seam-carving's median seconds per image
+    (``cold``: every retarget run as the first of its size)."""
     ours, theirs = [], []
     for image in images.values():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             ours.append(median_seconds(lambda image=image: retarget(image, aspect=aspect),
-                                       runs))
+                                       runs, clear_size_caches if cold else None))
         if seam:
             import seam_carving
 
@@ -141,6 +146,10 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3, help="retarget runs per photo")
     parser.add_argument("--seam-runs", type=int, default=1, help="seam-carving runs per photo")
     parser.add_argument("--no-seam", action="store_true", help="skip seam-carving")
+    parser.add_argument("--cold", action="store_true",
+                        help="in process, every retarget run as the first of its size (the "
+                        "per-size caches cleared before it; the photos of a case share "
+                        "a size, so otherwise the runs after the first find them warm)")
     parser.add_argument("--no-magick", action="store_true", help="skip ImageMagick")
     parser.add_argument("--copies", type=int, default=4,
                         help="copies of each photo in the whole-process batches")
@@ -160,6 +169,7 @@ def main() -> None:
               "skipped")
     retarget(photo(PHOTOS[0], 640, 480), aspect="1:1")  # warm caches, JIT, cascades
     print(f"photos {', '.join(PHOTOS)} at about 1 MP; in process: medians over photos of "
+          f"{'cold ' if args.cold else ''}"
           f"{args.runs} retarget / {args.seam_runs} seam-carving runs each; whole process: "
           f"one batch of {len(PHOTOS) * args.copies} {args.format} files per case, {JOBS} "
           "processes "
@@ -170,7 +180,8 @@ def main() -> None:
         for index, (case, ratio, aspect) in enumerate(CASES):
             width, height = source_size(1.0e6, ratio)
             images = {name: photo(name, width, height) for name in PHOTOS}
-            ours, theirs = in_process(images, aspect, args.runs, args.seam_runs, seam)
+            ours, theirs = in_process(images, aspect, args.runs, args.seam_runs, seam,
+                                      args.cold)
             folder = pathlib.Path(scratch) / str(index)
             folder.mkdir()
             copies = {f"{name}-{k}": image for name, image in images.items()
