@@ -143,7 +143,7 @@ def test_slanted_lines_away_from_objects_stay_within_a_pixel(slanted):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 17's object target is not met yet: the disk "
-                   "the vertical line crosses changes by 0.05 more in proportion")
+                   "the vertical line crosses changes by 0.06 more in proportion")
 def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
     from conftest import bench_module
 
