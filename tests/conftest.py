@@ -212,6 +212,19 @@ def timeout_server(server_logs: Path) -> Iterator[LiveServer]:
     stop_server(server)
 
 
+def cli_usage_error(argv: list[str], capsys) -> str:
+    """Run the command line in process on ``argv``, which must be refused as a usage error
+    (exit 2); its standard error."""
+    import pytest
+
+    from retarget.cli import main
+
+    with pytest.raises(SystemExit) as excinfo:
+        main(argv)
+    assert excinfo.value.code == 2
+    return capsys.readouterr().err
+
+
 def bench_module(name: str) -> types.ModuleType:
     """A script of ``bench/`` imported as a module: its scenes and measures serve tests too
     (``bench/objects.py``)."""

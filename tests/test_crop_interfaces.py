@@ -41,12 +41,13 @@ def post_json(client: Any, fields: dict[str, str]) -> Any:
 
 @pytest.mark.parametrize("bad", ["0.7", "-0.1", "sideways", "nan"])
 def test_cli_refuses_a_bad_crop_with_exit_2(tmp_path: Path, bad: str, capsys) -> None:
+    from conftest import cli_usage_error
+
     source = tmp_path / "in.png"
     write_image(source, scene())
-    with pytest.raises(SystemExit) as excinfo:
-        main([str(source), "-o", str(tmp_path / "out.png"), "--aspect", "9:16", "--crop", bad])
-    assert excinfo.value.code == 2
-    assert "crop" in capsys.readouterr().err
+    assert "crop" in cli_usage_error(
+        [str(source), "-o", str(tmp_path / "out.png"), "--aspect", "9:16", "--crop", bad],
+        capsys)
 
 
 @pytest.mark.parametrize("crop", ["none", "auto", "0.3"])

@@ -36,12 +36,13 @@ def post_json(client: Any, fields: dict[str, str]) -> Any:
 
 @pytest.mark.parametrize("bad", ["yes", "", "straight", "0.5"])
 def test_cli_refuses_a_bad_lines_value_with_exit_2(tmp_path: Path, bad: str, capsys) -> None:
+    from conftest import cli_usage_error
+
     source = tmp_path / "in.png"
     write_image(source, lines_scene())
-    with pytest.raises(SystemExit) as excinfo:
-        main([str(source), "-o", str(tmp_path / "out.png"), "--aspect", "1:1", "--lines", bad])
-    assert excinfo.value.code == 2
-    assert "lines" in capsys.readouterr().err
+    assert "lines" in cli_usage_error(
+        [str(source), "-o", str(tmp_path / "out.png"), "--aspect", "1:1", "--lines", bad],
+        capsys)
 
 
 @pytest.mark.parametrize("lines", ["none", "auto", "AUTO"])
