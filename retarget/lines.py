@@ -486,6 +486,8 @@ class BendRows:
         if self._empty:
             return
         operator, start, _ = line_operator(mesh, seg, coordinates)
+        # The first and last samples are the endpoints (kept on the mesh).
+        self._ends = operator[np.stack([start[:-1], start[1:] - 1], axis=1).ravel()]
         counts = np.diff(start)
         owner = np.repeat(np.arange(seg.shape[0]), counts - 2)
         # Middle sample of every second difference, in global sample numbering.
@@ -537,6 +539,19 @@ class BendRows:
         self._indptr = np.searchsorted(full_row[self._order],
                                        np.arange(2 * count + 1)).astype(np.int32)
         self._segment_of_row = owner
+
+    def directions(self, deformed: NDArray[np.complex128],
+                   fallback: NDArray[np.complex128]) -> NDArray[np.complex128]:
+        """The direction of each segment's image under ``deformed`` (end to end), for
+        every segment given; ``fallback`` where it has none (a zero-length segment, or an
+        image squeezed to a point)."""
+        image = np.array(fallback, dtype=np.complex128)
+        if not self._empty:
+            ends = (self._ends @ np.asarray(deformed, dtype=np.complex128)).reshape(-1, 2)
+            found = ends[:, 1] - ends[:, 0]
+            kept = image[self._kept]
+            image[self._kept] = np.where(np.abs(found) > 1e-9 * np.abs(kept), found, kept)
+        return image
 
     def matrix(self, directions: NDArray[np.complex128]) -> sp.csr_matrix:
         """``R^T R`` for the normals of these directions, one per segment (all given,

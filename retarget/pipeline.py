@@ -1071,13 +1071,8 @@ def line_term(
     # term has the same null space (the border's) and is probed and checked itself.
     first = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), frame,
                             extra=bends.matrix(stretched), probe=False).solve()
-    ends = point_constraints(grid, segments.ravel(), segments.ravel(), coordinates).operator
-    images = (ends @ first).reshape(-1, 2)
-    directions = images[:, 1] - images[:, 0]
     # A line squeezed to (nearly) a point has no direction of its own: the plain one.
-    directions = np.where(np.abs(directions) > 1e-9 * np.abs(stretched), directions,
-                          stretched)
-    return bends.matrix(directions)
+    return bends.matrix(bends.directions(first, stretched))
 
 
 # ------------------------------------------------------------------ handles (points)
