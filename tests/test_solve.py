@@ -386,7 +386,7 @@ def test_inputs_are_not_mutated_and_fixed_boundary_is_met():
         constraints.targets[0] = 0  # read-only
 
 
-# ------------------------------------------------ LDL^T (qdldl) against SuperLU
+# ------------------------------------------ LDL^T (CHOLMOD block) against SuperLU
 
 
 def random_weights(mesh, seed: int) -> np.ndarray:
@@ -434,6 +434,38 @@ def test_ldl_gives_the_superlu_solution(kind):
                 assert np.abs(axis_values - constraints.row_values).max() < 1e-9, name
             assert ldl.constrained_energy() == pytest.approx(lu.constrained_energy(), rel=1e-9)
 
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_ldl_pivots_the_multipliers_first_and_solves_the_regularised_kkt(kind, monkeypatch):
+    """The factorisation is an LDL^T of K = [[H, G^T], [G, -delta I]] with the multipliers
+    pivoted first: its solve (before refinement) is K^-1 b, whatever the Cholesky's
+    ordering, and K has V positive and L negative eigenvalues, as the Cholesky's success
+    says. The identity is checked at delta = 1e-4 |Q|, where K is conditioned well enough
+    for a dense solve to be the reference (at 1e-10 both solves carry errors of
+    kappa * eps, 1e-7 apart); it holds for every delta."""
+    import retarget.solve as solve_module
+    from retarget.solve import _QuasiDefiniteLDL
+
+    mesh, problems = real_problems(kind)
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 32))
+    constraints = problems["border and points"]
+    solver = ConformalSolver(matrix, constraints)
+    assert solver.method == "ldl"
+    # Refinement against the unregularised system removes delta: SuperLU's solution.
+    expected = ConformalSolver(matrix, constraints, method="lu").solve()
+    assert relative_error(solver.solve(), expected) < 1e-9
+    core = solver._core
+    assert core.g_f.shape[0] > 0
+    monkeypatch.setattr(solve_module, "LDL_REGULARISATION", 1e-4)
+    factor = _QuasiDefiniteLDL(core.q_ff, core.g_f, probe=False)
+    q, g = core.q_ff.toarray(), core.g_f.toarray()
+    h = q + factor._rho * g.T @ g
+    kkt = np.block([[h, g.T], [g, -factor._delta * np.eye(g.shape[0])]])
+    rhs = np.random.default_rng(33).standard_normal(kkt.shape[0])
+    assert relative_error(factor._regularised_solve(rhs), np.linalg.solve(kkt, rhs)) < 1e-10
+    eigenvalues = np.linalg.eigvalsh(kkt)
+    assert (eigenvalues > 0).sum() == q.shape[0] and (eigenvalues < 0).sum() == g.shape[0]
 
 def test_refactor_with_new_weights_equals_a_fresh_factorisation():
     mesh, problems = real_problems("hexagon")
@@ -747,7 +779,7 @@ def test_a_pattern_without_mirrored_entries_takes_the_general_check():
 
 def test_a_singular_matrix_of_the_same_pattern_is_reported_without_the_probe():
     """Exact zeros on the right half's faces (the same pattern, stored zeros): its inner
-    vertices are free, and the inertia test (or qdldl's zero pivot) reports it."""
+    vertices are free, and the inertia test (CHOLMOD's failed Cholesky) reports it."""
     mesh = mesh_of("square")
     constraints = sliding_boundary(mesh, 30.0, 40.0)
     solver = ConformalSolver(conformal_energy_matrix(mesh, FAMILY), constraints)
