@@ -463,15 +463,20 @@ def retarget(
     tic = time.perf_counter()
     found = (found_lines.result() if found_lines is not None else
              find_segments(small, line_min_length) if use_lines else None)
-    segments, line_matrix = _line_term(found, importance_small, grid, coordinates,
-                                       line_weight, frame, weights, (out_width, out_height))
+    segments, line_matrix, line_solver = _line_term(
+        found, importance_small, grid, coordinates, line_weight, frame, weights,
+        (out_width, out_height))
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     base_weights = weights
     try:
         deformed, weights, matrix, rounds = _solve_without_foldovers(
             grid, coordinates, weights, constraints, float(out_width), float(out_height),
-            line_matrix,
+            line_matrix, _refactoring_solve(
+                grid, coordinates, constraints, line_matrix,
+                # The line term's first solve is of the border alone: with handles the
+                # constraints differ, and a solver of its own is made.
+                line_solver if handles is None else None),
         )
     except ValueError as error:
         if handles is None:
@@ -591,12 +596,16 @@ def _refactoring_solve(
     coordinates: str,
     constraints: Constraints,
     line_matrix: sp.csr_matrix | None = None,
+    solver: ConformalSolver | None = None,
 ) -> WeightedSolve:
     """The default ``solve`` of :func:`_solve_without_foldovers`: one solver, factorised on
     the first call and refactorised numerically on the next ones.
 
     New weights keep the energy's sparsity pattern, so after the first call the solver's
-    ordering and symbolic analysis stay (:meth:`ConformalSolver.refactor`).
+    ordering and symbolic analysis stay (:meth:`ConformalSolver.refactor`). So does a
+    given ``solver`` of the same mesh and ``constraints`` with a line term of
+    ``line_matrix``'s pattern (the first solve of :func:`line_term`): the first call
+    refactorises it with ``line_matrix``, probed, instead of making a new one.
 
     Parameters
     ----------
@@ -606,19 +615,24 @@ def _refactoring_solve(
     constraints : Constraints
     line_matrix : (2V, 2V) real sparse matrix, optional
         The line-bending term (the solver's ``extra``).
+    solver : ConformalSolver, optional
+        A factorised solver of ``constraints`` to start from.
 
     Returns
     -------
     solve : callable
         ``solve(weights) -> (deformed, matrix)``.
     """
-    solver: ConformalSolver | None = None
     first: NDArray[np.float64] | None = None
+    given = solver
 
     def solve(weights: NDArray[np.float64]) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
-        nonlocal solver, first
+        nonlocal solver, first, given
         matrix = conformal_energy_matrix(grid, coordinates, weights)
-        if solver is None:
+        if given is not None:
+            given.refactor(matrix, extra=line_matrix)
+            first, given = weights, None
+        elif first is None:
             solver, first = ConformalSolver(matrix, constraints, extra=line_matrix), weights
         else:
             # Other positive weights of the same energy: singular only if the first was,
@@ -1007,20 +1021,22 @@ def _line_term(
     frame: Constraints,
     weights: NDArray[np.float64],
     out_size: tuple[int, int],
-) -> tuple[NDArray[np.complex128], sp.csr_matrix | None]:
+) -> tuple[NDArray[np.complex128], sp.csr_matrix | None, ConformalSolver | None]:
     """The segments found in the working image (:func:`retarget.lines.find_segments`)
-    outside objects, in area coordinates of the mesh, and their bending term
-    (:func:`line_term`); none when ``found`` is None (``lines="none"``)."""
+    outside objects, in area coordinates of the mesh, their bending term
+    (:func:`line_term`) and the solver of its first solve; none when ``found`` is None
+    (``lines="none"``)."""
     if found is None:
-        return np.zeros((0, 2), np.complex128), None
+        return np.zeros((0, 2), np.complex128), None, None
     found = outside_objects(found, importance, OBJECT_LEVEL)[:MAX_LINES]
     # Working-image pixel centres -> area coordinates of the input.
     scale_x, scale_y = grid.width / importance.shape[1], grid.height / importance.shape[0]
     area = found + (0.5 + 0.5j)
     segments = area.real * scale_x + 1j * area.imag * scale_y
     if segments.shape[0] == 0 or weight == 0:
-        return segments, None
-    return segments, line_term(grid, segments, coordinates, weight, frame, weights, out_size)
+        return segments, None, None
+    return segments, *_measured_line_term(grid, segments, coordinates, weight, frame,
+                                          weights, out_size)
 
 
 def line_term(
@@ -1063,16 +1079,32 @@ def line_term(
     -------
     matrix : (2V, 2V) real sparse matrix
     """
+    return _measured_line_term(grid, segments, coordinates, weight, frame, weights,
+                               out_size)[0]
+
+
+def _measured_line_term(
+    grid: Mesh,
+    segments: NDArray[np.complex128],
+    coordinates: str,
+    weight: float,
+    frame: Constraints,
+    weights: NDArray[np.float64],
+    out_size: tuple[int, int],
+) -> tuple[sp.csr_matrix, ConformalSolver]:
+    """:func:`line_term`, and the solver of its first solve: the term it returns has the
+    same pattern (:class:`~retarget.lines.BendRows`), so that solver refactorises
+    numerically for it (:func:`_refactoring_solve`)."""
     bends = BendRows(grid, segments, coordinates, weight)
     vector = segments[:, 1] - segments[:, 0]
     stretched = (vector.real * out_size[0] / grid.width
                  + 1j * vector.imag * out_size[1] / grid.height)
     # Only the directions are read from this solve: the system solved with the result's
     # term has the same null space (the border's) and is probed and checked itself.
-    first = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), frame,
-                            extra=bends.matrix(stretched), probe=False).solve()
+    solver = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), frame,
+                             extra=bends.matrix(stretched), probe=False)
     # A line squeezed to (nearly) a point has no direction of its own: the plain one.
-    return bends.matrix(bends.directions(first, stretched))
+    return bends.matrix(bends.directions(solver.solve(), stretched)), solver
 
 
 # ------------------------------------------------------------------ handles (points)

@@ -79,6 +79,17 @@ from retarget.mesh import Mesh
 
 __all__ = ["ConformalSolver", "solve_conformal"]
 
+
+class _Unchanged:
+    """The type of :data:`UNCHANGED`."""
+
+    def __repr__(self) -> str:
+        return "UNCHANGED"
+
+
+#: Default of :meth:`ConformalSolver.refactor`'s ``extra``: keep the current term.
+UNCHANGED = _Unchanged()
+
 #: Relative residual above which a solve is reported as singular.
 RESIDUAL_TOLERANCE = 1e-8
 #: Largest growth ``|K^-1 b| |K| / |b|`` (max norms) of a fixed pseudo-random right-hand
@@ -232,8 +243,9 @@ class ConformalSolver:
         self._constraint_values(None, None)  # duplicates must agree
         self._fixed = fixed
         self._blocks = _QuadraticBlocks(self._matrix, self._extra, fixed, self.is_complex)
-        self._core = _EliminatedKKT(*self._blocks.split(self._matrix), self._blocks.free,
-                                    fixed, sp.csr_matrix(rows), method, probe)
+        q_ff, q_fa = self._blocks.split(self._matrix)
+        self._core = _EliminatedKKT(q_ff, q_fa, self._blocks.free, fixed, sp.csr_matrix(rows),
+                                    method, probe, self._blocks.energy_norm(self._matrix))
         self._schur: NDArray[np.complex128] | None = None
 
     @property
@@ -247,7 +259,13 @@ class ConformalSolver:
         test and are reported as before)."""
         return self._core.method
 
-    def refactor(self, matrix: ArrayLike | sp.spmatrix, *, probe: bool = True) -> None:
+    def refactor(
+        self,
+        matrix: ArrayLike | sp.spmatrix,
+        *,
+        probe: bool = True,
+        extra: sp.spmatrix | _Unchanged | None = UNCHANGED,
+    ) -> None:
         """Factorise a new energy matrix under the same constraints, in place.
 
         For new face weights on the same mesh the sparsity pattern is unchanged: the
@@ -271,6 +289,11 @@ class ConformalSolver:
             on the constraints' null space is at most the weights' largest ratio worse
             (the first probe bounds it). The inertia test and every solve's residual
             check still run.
+        extra : (2V, 2V) real sparse matrix or None, optional
+            A new extra term (as the constructor's), None for none; by default the
+            current one stays. One of the current one's pattern (a line term across
+            other directions, :class:`retarget.lines.BendRows`) keeps the index maps
+            and the symbolic analysis: only its values are gathered anew.
 
         Raises
         ------
@@ -279,9 +302,15 @@ class ConformalSolver:
             one, :meth:`solve` raises until a refactorisation succeeds.
         """
         checked = _check_matrix(matrix, self._constraints.vertex_count, self._blocks)
+        if not isinstance(extra, _Unchanged):
+            extra = _check_extra(extra, self._constraints)
+            if not (self._blocks.matches(checked) and self._blocks.take_extra(extra)):
+                self._blocks = _QuadraticBlocks(checked, extra, self._fixed, self.is_complex)
+            self._extra = extra
         if not self._blocks.matches(checked):
             self._blocks = _QuadraticBlocks(checked, self._extra, self._fixed, self.is_complex)
-        self._core.refactor(*self._blocks.split(checked), probe)
+        q_ff, q_fa = self._blocks.split(checked)
+        self._core.refactor(q_ff, q_fa, probe, self._blocks.energy_norm(checked))
         self._matrix = checked
         self._schur = None
 
@@ -510,7 +539,9 @@ class _QuadraticBlocks:
         # extra's entries numbered in multiples of parts + 1, so that a sum of two entries
         # is read back as both numbers (every number positive: no entry cancels).
         base = parts + 1
+        self._extra_pattern = None
         if extra is not None:
+            self._extra_pattern = (extra.indptr.copy(), extra.indices.copy())
             quadratic = (quadratic + _numbered(extra, base, step=base)).tocsr()
         size = quadratic.shape[0]
         self.free = _free_unknowns(size, fixed)
@@ -527,13 +558,14 @@ class _QuadraticBlocks:
             # this only marks it, no numbers are summed.
             block.sum_duplicates()
             if extra is None:  # every entry is one of the matrix's
-                source, added = block.data - 1, None
+                source, extra_entry, added = block.data - 1, None, None
             else:
                 source = block.data % base - 1
                 source[source < 0] = parts
                 extra_entry = block.data // base - 1
-                added = np.where(extra_entry >= 0, extra.data[np.maximum(extra_entry, 0)], 0.0)
-            self._blocks.append((block.shape, block.indptr, block.indices, source, added))
+                added = _gathered(extra.data, extra_entry)
+            self._blocks.append([block.shape, block.indptr, block.indices, source, added,
+                                 extra_entry])
 
     @functools.cached_property
     def mirror(self) -> NDArray[np.int64] | None:
@@ -550,6 +582,29 @@ class _QuadraticBlocks:
         """Whether ``matrix`` (canonical CSR) has the pattern these maps were made for."""
         return _same_pattern((matrix.indptr, matrix.indices), (self.indptr, self.indices))
 
+    def energy_norm(self, matrix: sp.csr_matrix) -> float | None:
+        """The row-sum norm of ``Q_ff`` without the extra term (None without one): the
+        scale of the LDL^T's regularisation. A line term weighs hundreds of times the
+        energy; relative to ``|Q|`` with it, ``delta`` left refinement converging by
+        0.6 a step (10 steps, not 2-3, on the photos of ``bench/lines.py``)."""
+        shape, indptr, indices, source, added, _ = self._blocks[0]
+        if added is None:
+            return None
+        data = matrix.data
+        parts = (np.concatenate([data, [0.0]]) if self._is_complex else
+                 np.concatenate([data.real, data.imag, -data.imag, [0.0]]))
+        return _row_sum_norm(sp.csc_matrix((parts[source], indices, indptr), shape=shape))
+
+    def take_extra(self, extra: sp.csr_matrix | None) -> bool:
+        """Use ``extra``'s values if it has the pattern the maps were made for (then
+        True); otherwise False, and nothing changes."""
+        if extra is None or self._extra_pattern is None or not _same_pattern(
+                (extra.indptr, extra.indices), self._extra_pattern):
+            return extra is None and self._extra_pattern is None
+        for block in self._blocks:
+            block[4] = _gathered(extra.data, block[5])
+        return True
+
     def split(self, matrix: sp.csr_matrix) -> tuple[sp.csc_matrix, sp.csc_matrix]:
         """``(Q_ff, Q_fa)`` for a matrix of this pattern (:meth:`matches`), owning their
         arrays."""
@@ -557,12 +612,17 @@ class _QuadraticBlocks:
         parts = (np.concatenate([data, [0.0]]) if self._is_complex else
                  np.concatenate([data.real, data.imag, -data.imag, [0.0]]))
         blocks = []
-        for shape, indptr, indices, source, added in self._blocks:
+        for shape, indptr, indices, source, added, _ in self._blocks:
             values = parts[source] if added is None else parts[source] + added
             block = sp.csc_matrix((values, indices.copy(), indptr.copy()), shape=shape)
             block.has_canonical_format = True
             blocks.append(block)
         return blocks[0], blocks[1]
+
+
+def _gathered(data: NDArray[np.float64], entry: NDArray[np.int64]) -> NDArray[np.float64]:
+    """``data[entry]``, 0 where ``entry`` is -1 (no entry)."""
+    return np.where(entry >= 0, data[np.maximum(entry, 0)], 0.0)
 
 
 def _numbered(
@@ -595,6 +655,7 @@ class _EliminatedKKT:
         rows: sp.csr_matrix,
         method: str = "auto",
         probe: bool = True,
+        scale: float | None = None,
     ):
         self.free = free
         self.fixed = fixed
@@ -622,7 +683,7 @@ class _EliminatedKKT:
         self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = None
         if self.method == "ldl":
             try:
-                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f, probe)
+                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f, probe, scale)
             except _InaccurateLDL as error:
                 self._fall_back_to_lu(error)
         else:
@@ -647,13 +708,15 @@ class _EliminatedKKT:
         """The reused KKT ordering of the SuperLU path (None if none, or LDL^T)."""
         return getattr(self.factor, "_order", None)
 
-    def refactor(self, q_ff: sp.csc_matrix, q_fa: sp.csc_matrix, probe: bool = True) -> None:
+    def refactor(self, q_ff: sp.csc_matrix, q_fa: sp.csc_matrix, probe: bool = True,
+                 scale: float | None = None) -> None:
         """A new Q (its blocks ``Q_ff``, ``Q_fa``) with the same fixed unknowns and rows;
-        numeric only when possible; ``probe``: :meth:`ConformalSolver.refactor`."""
+        numeric only when possible; ``probe``: :meth:`ConformalSolver.refactor`;
+        ``scale``: :class:`_QuasiDefiniteLDL`."""
         self.q_ff, self.q_fa = q_ff, q_fa
         if self.method == "ldl":
             try:
-                self.factor.refactor(self.q_ff, probe)
+                self.factor.refactor(self.q_ff, probe, scale)
             except _InaccurateLDL as error:
                 self._fall_back_to_lu(error)
         else:
@@ -790,7 +853,8 @@ class _QuasiDefiniteLDL:
     same residual in the same 2-3 steps.
     """
 
-    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix, probe: bool = True):
+    def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix, probe: bool = True,
+                 scale: float | None = None):
         n, rows = q_ff.shape[0], g_f.shape[0]
         self._n = n
         self._g = g_f
@@ -805,24 +869,26 @@ class _QuasiDefiniteLDL:
         self._key = _pattern_key(q_ff, g_f)
         self._symbolic = _take_symbolic(self._key) or _Symbolic(self._key)
         weakref.finalize(self, _give_back_symbolic, self._symbolic)
-        self.refactor(q_ff, probe)
+        self.refactor(q_ff, probe, scale)
 
-    def refactor(self, q_ff: sp.csc_matrix, probe: bool = True) -> None:
+    def refactor(self, q_ff: sp.csc_matrix, probe: bool = True,
+                 scale: float | None = None) -> None:
         """Factorise for a new Q; numeric only if its pattern matches the last one. After
-        a ValueError the system refuses to solve until a refactorisation succeeds."""
+        a ValueError the system refuses to solve until a refactorisation succeeds.
+        ``scale``: the norm ``delta`` is relative to, ``|Q|`` if None."""
         self._factored = False
         try:
-            self._factorise(q_ff, probe)
+            self._factorise(q_ff, probe, scale)
         except ValueError:
             self._factored = False
             raise
 
-    def _factorise(self, q_ff: sp.csc_matrix, probe: bool) -> None:
+    def _factorise(self, q_ff: sp.csc_matrix, probe: bool, scale: float | None) -> None:
         n, rows = self._n, self._g.shape[0]
         self._q = q_ff
         q_norm = _row_sum_norm(q_ff) or 1.0
         self._rho = q_norm / self._g_norm**2 if rows else 0.0
-        self._delta = LDL_REGULARISATION * q_norm
+        self._delta = LDL_REGULARISATION * (scale or q_norm)
         symbolic = self._symbolic
         if not (symbolic.factor is not None and _same_pattern(
                 (q_ff.indptr, q_ff.indices), symbolic.q_pattern)):

@@ -189,3 +189,35 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
             assert np.abs(deformed - result.deformed).max() <= 1e-9 * width
     assert bows["measured"] <= 0.5 * bows["plain"]
     assert bows["plain"] > 4.0
+
+
+def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
+    """With lines and no handles the term's first solve (the border alone) hands its
+    solver on: one solver for the whole solve, and the warp a solver of its own gives."""
+    import retarget.pipeline as pipeline_module
+    from retarget import solve as solve_module
+
+    made = []
+    original = solve_module.ConformalSolver.__init__
+
+    def counting(self, *args, **kwargs):
+        made.append(1)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(solve_module.ConformalSolver, "__init__", counting)
+    image = lines_scene()
+    reused = run(image, aspect="1:1", crop="none", lines="auto")
+    assert len(made) == 1
+    measured = pipeline_module._measured_line_term
+    monkeypatch.setattr(pipeline_module, "_measured_line_term",
+                        lambda *args: (measured(*args)[0], None))
+    made.clear()
+    fresh = run(image, aspect="1:1", crop="none", lines="auto")
+    assert len(made) == 2
+    scale = np.abs(fresh.deformed).max()
+    assert np.abs(reused.deformed - fresh.deformed).max() < 1e-9 * scale
+    # With handles the constraints differ from the term's: a solver of their own.
+    monkeypatch.setattr(pipeline_module, "_measured_line_term", measured)
+    made.clear()
+    run(image, aspect="1:1", crop="none", lines="auto", points=[((160, 125), (120, None))])
+    assert len(made) == 2

@@ -791,3 +791,103 @@ def test_a_singular_matrix_of_the_same_pattern_is_reported_without_the_probe():
         solver.refactor(matrix, probe=False)
     with pytest.raises(ValueError, match="refactorisation failed"):
         solver.solve()
+
+
+def reweighted_extra(extra, seed: int):
+    """``extra``'s pattern with other values, still symmetric PSD: each stored entry of
+    a symmetric matrix scaled by ``s_i s_j``, s > 0 (a congruence by a diagonal)."""
+    import scipy.sparse as sp
+
+    coo = sp.coo_matrix(extra)
+    scale = np.random.default_rng(seed).uniform(0.5, 2.0, extra.shape[0])
+    return sp.csr_matrix((coo.data * scale[coo.row] * scale[coo.col], (coo.row, coo.col)),
+                         shape=extra.shape)
+
+
+def test_refactor_with_a_new_extra_term_equals_a_fresh_solver():
+    """A new extra of the current one's pattern keeps the index maps and the symbolic
+    analysis; one of another pattern, or None, makes them anew; all solve as a fresh
+    solver with that term does."""
+    mesh, problems = real_problems("hexagon")
+    first = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 90))
+    second = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 91))
+    extra = symmetric_extra(mesh.vertices.size, 92)
+    same_pattern = reweighted_extra(extra, 93)
+    other_pattern = symmetric_extra(mesh.vertices.size, 94)
+    for name in ("sliding border", "border and points"):
+        constraints = problems[name]
+        solver = ConformalSolver(first, constraints, extra=extra)
+        blocks, symbolic = solver._blocks, solver._core.factor._symbolic
+        solver.refactor(second, extra=same_pattern)
+        assert solver._blocks is blocks and solver._core.factor._symbolic is symbolic, name
+        fresh = ConformalSolver(second, constraints, extra=same_pattern).solve()
+        assert relative_error(solver.solve(), fresh) < 1e-12, name
+        assert relative_error(solver.solve(), ConformalSolver(
+            second, constraints, extra=extra).solve()) > 1e-6, name  # the term changed
+        solver.refactor(first)  # the default keeps the current term
+        assert relative_error(solver.solve(), ConformalSolver(
+            first, constraints, extra=same_pattern).solve()) < 1e-12, name
+        for term in (other_pattern, None, extra):
+            solver.refactor(second, extra=term)
+            fresh = ConformalSolver(second, constraints, extra=term, method="lu").solve()
+            assert relative_error(solver.solve(), fresh) < 1e-9, name
+
+
+def test_refactor_refuses_a_bad_extra_term():
+    mesh, problems = real_problems("hexagon")
+    matrix = conformal_energy_matrix(mesh, FAMILY)
+    solver = ConformalSolver(matrix, problems["sliding border"])
+    size = 2 * mesh.vertices.size
+    import scipy.sparse as sp
+
+    with pytest.raises(ValueError, match="extra must have shape"):
+        solver.refactor(matrix, extra=sp.identity(size + 1, format="csr"))
+    asymmetric = sp.csr_matrix(([1.0], ([0], [1])), shape=(size, size))
+    with pytest.raises(ValueError, match="extra must be symmetric"):
+        solver.refactor(matrix, extra=asymmetric)
+    points = interior_points(mesh, 3, seed=95)
+    complex_solver = ConformalSolver(matrix, point_constraints(
+        mesh, points, drag_targets(points, 96), FAMILY))
+    with pytest.raises(ValueError, match="extra needs a real problem"):
+        complex_solver.refactor(matrix, extra=sp.identity(size, format="csr"))
+
+
+def test_refinement_converges_as_fast_with_a_line_term(monkeypatch):
+    """The LDL^T's regularisation is relative to the energy, not to the energy plus a line
+    term hundreds of times heavier: relative to the sum, refinement crawled (0.6 a step,
+    6-10 steps on the photos of bench/lines.py at the default weight; 11 here, a small
+    mesh at ten times it); relative to the energy it takes 1-2 steps, as without it."""
+    from retarget.constraints import sliding_border
+    from retarget.lines import DEFAULT_WEIGHT, BendRows
+    from retarget.solve import _QuasiDefiniteLDL
+
+    mesh = regular_mesh("hexagon", 60.0, 40.0, 8.0)
+    constraints = sliding_border(mesh, 36.0, 40.0, FAMILY)
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 97))
+    w, h = mesh.width, mesh.height
+    segments = np.array([[0.05 * w + 0.3j * h, 0.95 * w + 0.4j * h],
+                         [0.2 * w + 0.1j * h, 0.3 * w + 0.9j * h]])
+    vector = segments[:, 1] - segments[:, 0]
+    extra = BendRows(mesh, segments, FAMILY, 10 * DEFAULT_WEIGHT).matrix(
+        0.6 * vector.real + 1j * vector.imag)
+    assert abs(extra).max() > 1000 * abs(matrix).max()  # a heavy term
+    calls = []
+    original = _QuasiDefiniteLDL._regularised_solve
+
+    def counting(self, rhs):
+        calls.append(1)
+        return original(self, rhs)
+
+    monkeypatch.setattr(_QuasiDefiniteLDL, "_regularised_solve", counting)
+    for term in (None, extra):
+        solver = ConformalSolver(matrix, constraints, extra=term, probe=False)
+        assert solver.method == "ldl"
+        calls.clear()
+        solution = solver.solve()
+        assert len(calls) <= 3, (term is not None, len(calls))
+        # Both solutions carry up to kappa * eps of error: the term makes the KKT matrix's
+        # condition number 5e9 (1e5 without it).
+        q, g = solver._core.q_ff.toarray(), solver._core.g_f.toarray()
+        kappa = np.linalg.cond(np.block([[q, g.T], [g, np.zeros((g.shape[0],) * 2)]]))
+        expected = ConformalSolver(matrix, constraints, extra=term, method="lu").solve()
+        assert relative_error(solution, expected) < max(1e-9, kappa * np.finfo(float).eps)
