@@ -82,7 +82,9 @@ def captured_system(name: str, ratio: tuple[int, int], aspect: str) -> tuple:
     solve_without_foldovers = retarget.pipeline._solve_without_foldovers
 
     def capture(*args, **kwargs):
-        captured.append(args)
+        # Up to line_matrix: the pipeline's own solve function (which may start from the
+        # line term's solver) is not a part of the system, each variant makes its own.
+        captured.append(args[:7])
         return solve_without_foldovers(*args, **kwargs)
 
     retarget.pipeline._solve_without_foldovers = capture
