@@ -345,8 +345,7 @@ def dilated_by_cell(importance: ArrayLike, cell_pixels: float,
     pixels = round(radius * cell_pixels)
     if pixels < 1:
         return imp.copy()
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pixels + 1, 2 * pixels + 1))
-    return cv2.dilate(imp, kernel, borderType=cv2.BORDER_REPLICATE)
+    return _disk_dilated(imp, pixels)
 
 
 def face_weights(
@@ -562,37 +561,94 @@ def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, 
         # A blend of several cues is rarely 1 anywhere: stretch it so its 99th percentile
         # is, as each cue is, unless the whole image is flat.
         blend /= np.float32(total)
-        top = float(np.percentile(blend, 99.0))
+        top = _percentile(blend, 99.0)
         if len(weights.keys() & {*cues, "objects"}) > 1 and top > 0.05:
             blend = np.clip(blend / np.float32(top), 0.0, 1.0)
     if blend.shape != shape:
         blend = cv2.resize(blend, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
     faces = np.zeros(shape, dtype=np.float32)
     if weights.get("faces", 0.0) > 0:
-        _, full_gray = _as_bgr_and_gray(image)
-        faces = _faces(full_gray)
+        # Faces are detected on the input's gray shrunk, not on the gray of the shrunk
+        # input: the two differ by one level on about a seventh of the pixels, enough to
+        # change detections (7 of 192 test scenes). They are the same image only when
+        # nothing was shrunk.
+        faces = _faces(gray if small is image else _as_gray(image))
         blend = np.maximum(blend, np.float32(min(weights["faces"], 1.0)) * faces)
     return blend, faces
 
 
 def _as_bgr_and_gray(image: NDArray) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
-    if image.dtype == np.uint16:
-        image = (image >> 8).astype(np.uint8)
-    elif image.dtype == np.float32:
-        image = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[..., 0]
+    image = _as_uint8(image)
     if image.ndim == 2:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR), image
     rgb = np.ascontiguousarray(image[..., :3])
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
+def _as_gray(image: NDArray) -> NDArray[np.uint8]:
+    """The gray of :func:`_as_bgr_and_gray` alone."""
+    image = _as_uint8(image)
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
+
+
+def _as_uint8(image: NDArray) -> NDArray[np.uint8]:
+    """8 bits per channel, a single channel as a 2-D image."""
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype == np.float32:
+        image = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    return image
+
+
+def _percentile(values: NDArray, q: float | tuple[float, ...]) -> float | tuple[float, ...]:
+    """``np.percentile(values, q)`` (linear) of finite values, bit for bit, from one
+    partition at the two ranks each percentile needs.
+
+    np.percentile also partitions at the extremes, copies and checks for NaN: about
+    0.35 ms at 256 x 192, against 0.05. As numpy does, a Python number ``q`` is
+    interpolated in the values' precision, a tuple in float64.
+
+    Parameters
+    ----------
+    values : array
+        Finite numbers, any shape.
+    q : float or tuple of float
+        Percentiles in [0, 100].
+
+    Returns
+    -------
+    float or tuple of float
+        As ``q``.
+    """
+    flat = values.ravel()
+    count = flat.size
+    index = (count - 1) * np.atleast_1d(np.true_divide(q, 100))
+    below = np.floor(index).astype(np.intp)
+    above = np.minimum(below + 1, count - 1)
+    ordered = np.partition(flat, np.unique(np.concatenate((below, above))))
+    low, high = ordered[below], ordered[above]
+    step = high - low
+    gamma = index - below
+    if np.ndim(q) == 0:
+        # numpy's _lerp with a Python weight: arithmetic in the values' dtype.
+        weight = float(gamma[0])
+        if weight >= 0.5:
+            return float(high[0] - step[0] * (1 - weight))
+        return float(low[0] + step[0] * weight)
+    # With an array of weights the lerp promotes to float64.
+    result = np.where(gamma >= 0.5, high - step * (1 - gamma), low + step * gamma)
+    return tuple(float(v) for v in result)
+
+
 def _normalised(values: NDArray) -> FloatMap:
     """Map a cue's 1st percentile to 0 and its 99th to 1, clipped: robust to outliers and to
     the offset some saliency maps carry over the whole image."""
     values = values.astype(np.float32, copy=False)
-    low, top = (float(v) for v in np.percentile(values, (1.0, 99.0)))
+    low, top = _percentile(values, (1.0, 99.0))
     if top - low <= 1e-12:
         return np.zeros(values.shape, dtype=np.float32)
     return np.clip((values - np.float32(low)) / np.float32(top - low), 0.0, 1.0)
@@ -655,16 +711,24 @@ def _contrast(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     """Frequency-tuned saliency (Achanta et al. 2009): how far each blurred pixel's Lab
     colour is from the image's mean colour. Marks whole uniform objects, not only their
     outlines, which the edge and spectral cues miss."""
-    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
+    lab8 = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB)
+    lab = lab8.astype(np.float32)
     blurred = cv2.GaussianBlur(lab, (0, 0), max(1.0, 0.01 * max(gray.shape)))
-    mean = lab.reshape(-1, 3).mean(axis=0)
-    difference = cv2.subtract(blurred, (*(float(v) for v in mean), 0.0))
+    difference = cv2.subtract(blurred, (*_mean_colour(lab8), 0.0))
     # cv2.transform sums the three squared channels: the numpy sum over a trailing axis of
     # three is about 20 times slower (1.7 ms at 256 x 192), with the same result.
     squared = cv2.transform(cv2.multiply(difference, difference), np.ones((1, 3), np.float32))
     distance = np.sqrt(squared)
-    top = max(float(np.percentile(distance, 99.0)), CONTRAST_SCALE)
+    top = max(_percentile(distance, 99.0), CONTRAST_SCALE)
     return np.clip(distance / np.float32(top), 0.0, 1.0)
+
+
+def _mean_colour(lab: NDArray[np.uint8]) -> tuple[float, float, float]:
+    """Mean of each channel of a (rows, cols, 3) uint8 image, exact: cv2.mean sums in
+    double (0.01 ms at 256 x 192). numpy's float32 mean over a trailing axis of three took
+    0.6 ms and came within a float32 ulp of it, and :func:`_contrast` subtracts the mean
+    from float32 values, which rounds it to float32 anyway."""
+    return cv2.mean(lab)[:3]
 
 
 def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
@@ -677,7 +741,7 @@ def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     magnitude = np.sqrt(gx * gx + gy * gy)
     # Spread edges over their neighbourhood: a cell is important if it holds structure.
     smooth = cv2.GaussianBlur(magnitude, (0, 0), max(1.0, 0.01 * max(gray.shape)))
-    top = max(float(np.percentile(smooth, 99.0)), EDGE_SCALE)
+    top = max(_percentile(smooth, 99.0), EDGE_SCALE)
     return np.clip(smooth / np.float32(top), 0.0, 1.0)
 
 
@@ -720,7 +784,7 @@ def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
 def _stretched(values: NDArray[np.float32]) -> FloatMap:
     """Scale to [0, 1] by the 99th percentile and push apart the two sides of the Otsu
     threshold with a sigmoid: the map says object or background, not how much."""
-    top = float(np.percentile(values, 99.0))
+    top = _percentile(values, 99.0)
     if top <= OBJECT_MIN_BARRIER:
         return np.zeros(values.shape, dtype=np.float32)
     scaled = np.clip(values / np.float32(top), 0.0, 1.0)
@@ -734,9 +798,32 @@ def _near_objects(salient: FloatMap) -> FloatMap:
     """1 on and around salient objects, fading to 0 about :data:`OBJECT_NEIGHBOURHOOD` of
     the long side away: where other cues may add importance."""
     radius = max(1, round(OBJECT_NEIGHBOURHOOD * max(salient.shape)))
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
-    grown = cv2.dilate(salient, kernel, borderType=cv2.BORDER_REPLICATE)
+    grown = _disk_dilated(salient, radius)
     return cv2.GaussianBlur(grown, (0, 0), radius / 2)
+
+
+def _disk_dilated(values: FloatMap, radius: int) -> FloatMap:
+    """``cv2.dilate`` by OpenCV's elliptic disk of ``2 * radius + 1`` pixels (replicated
+    border), bit for bit, as the maximum of its dilations by a few centred rectangles.
+
+    OpenCV visits every point of a kernel that is not a rectangle (349 at radius 10,
+    0.6 ms at 256 x 192) but dilates by a rectangle separably: the disk, whose rows
+    narrow away from its middle row, is the union of one rectangle per distinct row
+    width (7 at radius 10, 0.3 ms together). The maximum is exact, so the order of the
+    rectangles does not matter. Below radius 4 OpenCV's own loop is the faster.
+    """
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    if radius < 4:
+        return cv2.dilate(values, kernel, borderType=cv2.BORDER_REPLICATE)
+    # Half the width of each row from the middle one down (the disk is symmetric).
+    half_widths = (kernel[radius:].sum(axis=1).astype(np.intp) - 1) // 2
+    result = None
+    for half_width in np.unique(half_widths):  # a few rectangles, not pixels
+        half_height = int(np.flatnonzero(half_widths >= half_width).max())
+        rectangle = np.ones((2 * half_height + 1, 2 * int(half_width) + 1), np.uint8)
+        grown = cv2.dilate(values, rectangle, borderType=cv2.BORDER_REPLICATE)
+        result = grown if result is None else np.maximum(result, grown, out=result)
+    return result
 
 
 #: Reach of the other cues around salient objects, as a fraction of the long side.

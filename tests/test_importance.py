@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 from skimage import data
 
+from retarget import importance
 from retarget.importance import (
     IMPORTANCE_METHODS,
     face_weights,
     fine_grained_saliency,
+    importance_layers,
     importance_map,
     map_pixel_faces,
     mean_importance_per_face,
@@ -226,3 +228,85 @@ def test_the_same_image_gives_the_same_map_bit_for_bit():
 def test_fine_grained_saliency_rejects_what_is_not_a_gray_image(bad):
     with pytest.raises(ValueError, match="gray"):
         fine_grained_saliency(bad)
+
+
+@pytest.mark.parametrize("q", [99.0, 1.0, 50.0, 0.0, 100.0, 37.3, (1.0, 99.0), (0.0, 12.5, 100.0)])
+def test_percentile_is_numpys_bit_for_bit(q):
+    rng = np.random.default_rng(5)
+    for values in (rng.random((192, 256), dtype=np.float32),
+                   rng.integers(0, 4, 999).astype(np.float32),  # ties
+                   (rng.normal(size=(7, 3)) * 1e3).astype(np.float32),
+                   np.float32([2.5]), rng.random(50)):
+        expected = np.percentile(values, q)
+        expected = float(expected) if np.ndim(q) == 0 else tuple(float(v) for v in expected)
+        assert importance._percentile(values, q) == expected
+
+
+@pytest.mark.parametrize("radius", [1, 3, 4, 5, 10, 17])
+def test_disk_dilation_is_opencvs_bit_for_bit(radius):
+    rng = np.random.default_rng(radius)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    for shape in ((192, 256), (5, 7), (1, 1), (40, 3)):
+        values = rng.random(shape, dtype=np.float32)
+        before = values.copy()
+        np.testing.assert_array_equal(
+            importance._disk_dilated(values, radius),
+            cv2.dilate(values, kernel, borderType=cv2.BORDER_REPLICATE))
+        np.testing.assert_array_equal(values, before)
+
+
+@pytest.mark.parametrize("name", ["chelsea", "coffee", "rocket"])
+def test_mean_colour_is_numpys_float32_mean_to_an_ulp(name):
+    small, _ = working_image(getattr(data, name)(), 256)
+    lab = cv2.cvtColor(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), cv2.COLOR_BGR2LAB)
+    numpy_mean = lab.astype(np.float32).reshape(-1, 3).mean(axis=0)
+    np.testing.assert_array_max_ulp(np.float32(importance._mean_colour(lab)), numpy_mean, 1)
+
+
+def _plain_percentile(values, q):
+    result = np.percentile(values, q)
+    return float(result) if np.ndim(q) == 0 else tuple(float(v) for v in result)
+
+
+def _plain_disk_dilated(values, radius):
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(values, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def _plain_mean_colour(lab):
+    return tuple(float(v) for v in lab.astype(np.float32).reshape(-1, 3).mean(axis=0))
+
+
+@pytest.mark.parametrize("name", ["chelsea", "coffee", "astronaut", "rocket"])
+def test_fast_paths_give_the_plain_computations_maps(monkeypatch, name):
+    """The auto layers of a photo at the pipeline's map size for 1 MP 4:3 (257 x 193, shrunk
+    again to 256 x 192 for the cues) are the same bit for bit with the plain np.percentile,
+    OpenCV disk dilation and numpy mean swapped back in for the fast ones."""
+    photo = getattr(data, name)()
+    if name == "astronaut":
+        photo = photo[:384]  # 4:3 with the face, which is detected at this size
+    image = cv2.resize(photo, (257, 193), interpolation=cv2.INTER_AREA)
+    fast = importance_layers(image)
+    monkeypatch.setattr(importance, "_percentile", _plain_percentile)
+    monkeypatch.setattr(importance, "_disk_dilated", _plain_disk_dilated)
+    monkeypatch.setattr(importance, "_mean_colour", _plain_mean_colour)
+    plain = importance_layers(image)
+    assert np.array_equal(fast.importance, plain.importance)
+    assert np.array_equal(fast.protected, plain.protected)
+    assert fast.protected.any() == (name == "astronaut")
+
+
+def test_faces_are_detected_on_the_inputs_gray_shrunk():
+    """Not on the gray of the copy shrunk for the cues: the two differ by a gray level here
+    and there, which moves the astronaut's face."""
+    image = cv2.resize(data.astronaut()[:384], (257, 193), interpolation=cv2.INTER_AREA)
+    protected = importance_layers(image, "faces").protected
+    np.testing.assert_array_equal(
+        protected, importance._faces(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)))
+    cue_gray = cv2.cvtColor(working_image(image, importance.ANALYSIS_SIDE)[0],
+                            cv2.COLOR_RGB2GRAY)
+    assert protected.any() and not np.array_equal(protected, importance._faces(cue_gray))
+    # At the analysis size the two grays are one image.
+    small, _ = working_image(image, importance.ANALYSIS_SIDE)
+    np.testing.assert_array_equal(importance_layers(small, "faces").protected,
+                                  importance._faces(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)))
