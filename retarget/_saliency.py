@@ -37,24 +37,48 @@ def fine_grained_bytes(blurred, integral, neighbourhoods):
     rows, cols = blurred.shape
     on_sum = np.zeros((rows, cols), dtype=np.int32)
     off_sum = np.zeros((rows, cols), dtype=np.int32)
+    centre = blurred.astype(np.float32)
     for m in neighbourhoods:
+        # The box [x1, x2) is clipped on the left (x1 = 0) for x < left and on the right
+        # (x2 = cols) for x >= right. Between those columns its corners move with x or
+        # stay put, so each span below reads the integral image contiguously and
+        # vectorises: with every x clipped (a gather) and a branch on the differences'
+        # signs the kernel took 3.6x as long (1.2 ms at 256 x 192).
+        left = min(m - 1, cols)
+        right = min(max(cols - m, 0), cols)
+        low, high = min(left, right), max(left, right)
         for y in range(rows):
             y1 = min(max(y - m + 1, 0), rows)
             y2 = min(max(y + m + 1, 0), rows)
-            for x in range(cols):
-                x1 = min(max(x - m + 1, 0), cols)
-                x2 = min(max(x + m + 1, 0), cols)
-                centre = np.float32(blurred[y, x])
-                box = ((integral[y2, x2] + integral[y1, x1]) - integral[y2, x1]) - integral[
-                    y1, x2
-                ]
-                mean = (box - centre) / np.float32((x2 - x1) * (y2 - y1) - 1)
-                on = centre - mean
-                off = mean - centre
-                if on > 0:
-                    on_sum[y, x] += int(on)
-                if off > 0:
-                    off_sum[y, x] += int(off)
+            height = y2 - y1
+            upper, lower = integral[y1], integral[y2]
+            c, on, off = centre[y], on_sum[y], off_sum[y]
+            # x < low: x1 = 0, x2 = x + m + 1.
+            upper_right, lower_right = upper[m + 1:], lower[m + 1:]
+            for x in range(low):
+                box = ((lower_right[x] + upper[0]) - lower[0]) - upper_right[x]
+                area = np.float32((x + m + 1) * height - 1)
+                _add_differences(on, off, x, c[x], (box - c[x]) / area)
+            c_mid, on_mid, off_mid = centre[y, low:], on_sum[y, low:], off_sum[y, low:]
+            if left <= right:  # x1 = x - m + 1, x2 = x + m + 1
+                upper_left, lower_left = upper[low - m + 1:], lower[low - m + 1:]
+                upper_right, lower_right = upper[low + m + 1:], lower[low + m + 1:]
+                area = np.float32(2 * m * height - 1)
+                for x in range(high - low):
+                    box = ((lower_right[x] + upper_left[x]) - lower_left[x]) - upper_right[x]
+                    _add_differences(on_mid, off_mid, x, c_mid[x], (box - c_mid[x]) / area)
+            else:  # x1 = 0, x2 = cols: the whole width
+                box = ((lower[cols] + upper[0]) - lower[0]) - upper[cols]
+                area = np.float32(cols * height - 1)
+                for x in range(high - low):
+                    _add_differences(on_mid, off_mid, x, c_mid[x], (box - c_mid[x]) / area)
+            # x >= high: x1 = x - m + 1, x2 = cols.
+            c_end, on_end, off_end = centre[y, high:], on_sum[y, high:], off_sum[y, high:]
+            upper_left, lower_left = upper[high - m + 1:], lower[high - m + 1:]
+            for x in range(cols - high):
+                box = ((lower[cols] + upper_left[x]) - lower_left[x]) - upper[cols]
+                area = np.float32((cols - (x + high - m + 1)) * height - 1)
+                _add_differences(on_end, off_end, x, c_end[x], (box - c_end[x]) / area)
     top_on = on_sum.max()
     top_off = off_sum.max()
     on8 = np.zeros((rows, cols), dtype=np.int32)
@@ -77,6 +101,15 @@ def fine_grained_bytes(blurred, integral, neighbourhoods):
                 )
                 result[y, x] = int(value) & 0xFF
     return result
+
+
+@njit
+def _add_differences(on, off, x, centre, mean):
+    """Add the centre-surround differences at ``x`` where positive, truncated (as ``int``),
+    without a branch on their sign, which changes from pixel to pixel: the loops calling it
+    vectorise. (Numba's ``inline="always"`` kept them from it; LLVM inlines this anyway.)"""
+    on[x] += np.int32(max(centre - mean, np.float32(0.0)))
+    off[x] += np.int32(max(mean - centre, np.float32(0.0)))
 
 
 #: The image sides seeding the minimum barrier distance, in the order of its output.

@@ -673,7 +673,7 @@ def fine_grained_saliency(gray: NDArray[np.uint8]) -> FloatMap:
     """OpenCV's ``StaticSaliencyFineGrained`` map of a gray uint8 image, bit for bit.
 
     Computed by :mod:`retarget._saliency` (numba, without the GIL): at 256 x 192 about a
-    tenth of OpenCV's time, and the GIL stays free for the mesh built meanwhile.
+    fifteenth of OpenCV's time, and the GIL stays free for the mesh built meanwhile.
 
     Parameters
     ----------
@@ -747,7 +747,8 @@ def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
 
 #: The salient-object cue works at most this many pixels on the long side: objects worth
 #: keeping span many cells, and the coarser copy averages background texture away (112
-#: rather than 128 keeps the cue within the fine-grained cue's time).
+#: rather than 128 kept the cue within the fine-grained cue's time, about 2 ms at
+#: 256 x 192 before that cue's kernel was vectorised).
 OBJECT_SIDE = 112
 #: Raster passes of the minimum barrier distance transform (three, as Zhang et al.; two
 #: gave the same proportions on bench/objects.py but left more cells bent inwards, which

@@ -198,6 +198,12 @@ def _fine_grained_cases():
     yield "flat", np.full((50, 60), 7, np.uint8)
     yield "tiny", rng.integers(0, 256, (3, 4), dtype=np.uint8)
     yield "one pixel", np.full((1, 1), 9, np.uint8)
+    # Widths about the boxes' half sizes (12 to 112), where the kernel's spans of columns
+    # (clipped on the left, on the right, on both sides, or not at all) meet or vanish.
+    for shape in ((1, 40), (40, 1), (13, 23), (30, 24), (25, 25), (60, 111), (17, 113),
+                  (9, 225), (226, 57)):
+        noise = rng.integers(0, 256, shape, dtype=np.uint8)
+        yield f"noise {shape[0]}x{shape[1]}", cv2.GaussianBlur(noise, (0, 0), 2.0)
 
 
 @pytest.mark.parametrize(("label", "gray"), list(_fine_grained_cases()))
