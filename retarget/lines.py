@@ -85,9 +85,14 @@ LINE_MODES = ("auto", "none")
 #: Default shortest segment kept, as a fraction of the image's longer side.
 DEFAULT_MIN_LENGTH = 0.15
 #: Default weight of the bending term (on the scale of the face weights, see the module).
-#: On the photos of bench/lines.py, 16 left lines bent by up to 1.8 px, 64 by 1.1 px at
-#: most; the objects' proportions hardly depend on it between 4 and 64.
-DEFAULT_WEIGHT = 64.0
+#: On the 60 generated scenes of bench/lines.py 64, 128, 256 and 1024 left 43, 36, 31
+#: and 30 of 144 lines more than 1 px off straight, with 27, 27, 27 and 31 scenes'
+#: objects worse by over 0.01; the photos' lines stay within 0.9 px from 64 on.
+DEFAULT_WEIGHT = 256.0
+#: Largest weight of the bending term. Lines stop straightening long before (camera at
+#: 3:4: 0.44 px at 1e4, 1e5 and 1e6 alike), and from about 1e8 the term swamps the
+#: energy in double precision: the solve reports the system as singular.
+MAX_WEIGHT = 1e4
 #: Shortest piece the fast line detector reports, working pixels.
 PIECE_LENGTH = 6
 #: Largest distance of an edge point from its fitted piece, working pixels.
@@ -155,8 +160,9 @@ def check_lines(lines: str, min_length: float, weight: float) -> str:
             f"{min_length!r}")
     if isinstance(weight, bool) or not isinstance(
             weight, int | float | np.integer | np.floating) or not (
-            math.isfinite(weight) and weight >= 0):
-        raise ValueError(f"line_weight must be a finite number >= 0, got {weight!r}")
+            math.isfinite(weight) and 0 <= weight <= MAX_WEIGHT):
+        raise ValueError(
+            f"line_weight must be a finite number in [0, {MAX_WEIGHT:g}], got {weight!r}")
     return lines
 
 

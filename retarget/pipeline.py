@@ -352,7 +352,8 @@ def retarget(
     line_min_length : float
         Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
     line_weight : float
-        Weight of the bending term, >= 0, on the scale of the face weights.
+        Weight of the bending term, in [0, 1e4] (:data:`retarget.lines.MAX_WEIGHT`), on the
+        scale of the face weights.
     points : sequence of ((x, y), (x', y')), optional
         Handles: the source pixel position ``(x, y)`` lands at the output position
         ``(x', y')``, up to the solve's accuracy (paper §5.1: in-face point constraints

@@ -908,12 +908,27 @@ class _QuasiDefiniteLDL:
             )
         self._factored = True
         # A bound of the row-sum norm of [[H, G^T], [G, 0]].
-        h_norm = q_norm + self._rho * self._gram_norm
-        self.system_norm = max(h_norm + self._g_t_norm, self._g_norm)
-        if probe and _condition_probe(self.solve, n + rows, np.float64) > (
-            CONDITION_LIMIT / self.system_norm
-        ):
+        self.system_norm = self._kkt_norm(q_norm)
+        # With an extra term the probe reads the unknowns x alone, against the energy's
+        # scale. A PSD term (a heavy line term) only stiffens H, so x's response to a
+        # generic right-hand side shrinks, and a vanishing pivot of the energy on the
+        # constraints' null space still makes it huge; but the multipliers' response
+        # (G H^-1 G^T)^-1 and |K| grow with the term, and at line weights of 2048 and more
+        # made well-posed photo systems read as singular.
+        if not probe:
+            return
+        if scale is None:
+            growth = _condition_probe(self.solve, n + rows, np.float64)
+            limit = CONDITION_LIMIT / self.system_norm
+        else:
+            growth = _condition_probe(self.solve, n + rows, np.float64, n)
+            limit = CONDITION_LIMIT / self._kkt_norm(scale)
+        if growth > limit:
             raise _vanishing_pivot()
+
+    def _kkt_norm(self, q_norm: float) -> float:
+        """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``."""
+        return max(q_norm + self._rho * self._gram_norm + self._g_t_norm, self._g_norm)
 
     def _regularised_solve(self, rhs: NDArray) -> NDArray:
         """``K^-1 rhs``: ``x = P^-1 (t + G^T s / delta)``, ``mu = (G x - s) / delta``."""
@@ -1100,12 +1115,16 @@ def _check_residual(
         )
 
 
-def _condition_probe(solve, size: int, dtype: np.dtype) -> float:
+def _condition_probe(solve, size: int, dtype: np.dtype, unknowns: int | None = None) -> float:
     """``|x| / |b|`` (max norms) for ``system x = b``, ``b`` fixed and generic; inf if not
-    finite. Times the norm of ``system``, a lower bound of its condition number."""
+    finite. Times the norm of ``system``, a lower bound of its condition number. With
+    ``unknowns``, only the first that many entries of ``x`` count (a KKT system's primal
+    part)."""
     probe = np.random.default_rng(20261215).uniform(0.5, 1.5, size)
     probe[1::2] *= -1.0
     solution = solve(probe.astype(dtype))
+    if unknowns is not None:
+        solution = solution[:unknowns]
     growth = float(np.abs(solution).max() / np.abs(probe).max())
     return growth if math.isfinite(growth) else math.inf
 

@@ -106,6 +106,7 @@ def test_a_crop_reports_lines_in_source_coordinates():
     ({"line_min_length": "0.2"}, "line_min_length"),
     ({"line_weight": -2.0}, "line_weight"),
     ({"line_weight": float("nan")}, "line_weight"),
+    ({"line_weight": 1e5}, "line_weight"),
 ])
 def test_bad_line_options_name_the_parameter(options, name):
     with pytest.raises(ValueError, match=rf"^{name} "):
@@ -143,7 +144,7 @@ def test_slanted_lines_away_from_objects_stay_within_a_pixel(slanted):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 17's object target is not met yet: the disk "
-                   "the vertical line crosses changes by 0.06 more in proportion")
+                   "the vertical line crosses changes by 0.05 more in proportion")
 def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
     from conftest import bench_module
 
@@ -221,3 +222,16 @@ def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
     made.clear()
     run(image, aspect="1:1", crop="none", lines="auto", points=[((160, 125), (120, None))])
     assert len(made) == 2
+
+
+def test_the_heaviest_line_weight_allowed_solves_a_photo():
+    """camera at 3:4 with line_weight=MAX_WEIGHT: the condition probe once read such
+    well-posed systems as singular (from a weight of 2048), since the heavy term inflates
+    the KKT system's norm and its multipliers' response."""
+    from skimage import data
+
+    from retarget.lines import MAX_WEIGHT
+
+    result = run(data.camera(), aspect="3:4", crop="none", lines="auto",
+                 line_weight=MAX_WEIGHT)
+    assert result.lines.shape[0] > 0 and np.all(np.isfinite(result.deformed))

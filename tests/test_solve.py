@@ -891,3 +891,36 @@ def test_refinement_converges_as_fast_with_a_line_term(monkeypatch):
         kappa = np.linalg.cond(np.block([[q, g.T], [g, np.zeros((g.shape[0],) * 2)]]))
         expected = ConformalSolver(matrix, constraints, extra=term, method="lu").solve()
         assert relative_error(solution, expected) < max(1e-9, kappa * np.finfo(float).eps)
+
+
+def test_the_probe_sees_through_a_heavy_line_term():
+    """With an extra term the condition probe reads the unknowns against the energy's
+    scale: a term 1e4 times the energy's weight (a line through the mesh) is well posed
+    and solves as SuperLU does; vanishing weights on faces the term does not reach are
+    still a vanishing pivot."""
+    from retarget.constraints import sliding_border
+    from retarget.lines import MAX_WEIGHT, BendRows
+
+    mesh = regular_mesh("hexagon", 60.0, 40.0, 8.0)
+    constraints = sliding_border(mesh, 36.0, 40.0, FAMILY)
+    w, h = mesh.width, mesh.height
+    segments = np.array([[0.05 * w + 0.3j * h, 0.45 * w + 0.2j * h],
+                         [0.1 * w + 0.1j * h, 0.3 * w + 0.9j * h]])
+    vector = segments[:, 1] - segments[:, 0]
+    extra = BendRows(mesh, segments, FAMILY, MAX_WEIGHT).matrix(
+        0.6 * vector.real + 1j * vector.imag)
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 99))
+    solver = ConformalSolver(matrix, constraints, extra=extra)
+    assert solver.method == "ldl"
+    q, g = solver._core.q_ff.toarray(), solver._core.g_f.toarray()
+    kappa = np.linalg.cond(np.block([[q, g.T], [g, np.zeros((g.shape[0],) * 2)]]))
+    expected = ConformalSolver(matrix, constraints, extra=extra, method="lu").solve()
+    assert relative_error(solver.solve(), expected) < max(1e-9, kappa * np.finfo(float).eps)
+    # The segments stay in the left half: vanishing weights on the right half leave its
+    # inner vertices free, whatever the term does on the left.
+    right = mesh.vertices[mesh.faces].mean(axis=1).real > 0.55 * mesh.width
+    singular = conformal_energy_matrix(mesh, FAMILY, np.where(right, 1e-300, 1.0))
+    with pytest.raises(ValueError, match="singular"):
+        solver.refactor(singular)
+    with pytest.raises(ValueError, match="singular"):
+        ConformalSolver(singular, constraints, extra=extra)
