@@ -1006,12 +1006,24 @@ class _Symbolic:
         self.q_lower = np.flatnonzero(q_row >= q_col)
         gram_row, gram_col = _csc_coordinates(gram)
         self.gram_lower = np.flatnonzero(gram_row >= gram_col)
-        diagonal = np.arange(n)
-        row = np.concatenate([q_row[self.q_lower], gram_row[self.gram_lower], diagonal])
-        col = np.concatenate([q_col[self.q_lower], gram_col[self.gram_lower], diagonal])
-        keys, slot = np.unique(col.astype(np.int64) * n + row, return_inverse=True)
-        # The diagonal's slots are not summed: it is in the pattern only.
-        self.slot = slot[: slot.size - n]
+        q_keys = q_col[self.q_lower].astype(np.int64) * n + q_row[self.q_lower]
+        gram_keys = gram_col[self.gram_lower].astype(np.int64) * n + gram_row[self.gram_lower]
+        diagonal = np.arange(n, dtype=np.int64) * (n + 1)
+        # Column-major keys of a canonical CSC matrix increase in storage order. G^T G
+        # couples the vertices of a face, as Q does, so Q's pattern (with its diagonal)
+        # usually holds it: then the slots are found by bisection, without sorting every
+        # key again (2-3 ms at 1 MP, paid for each new pattern: each image's lines).
+        gram_slot = np.searchsorted(q_keys, gram_keys)
+        diagonal_slot = np.searchsorted(q_keys, diagonal)
+        if (np.all(np.diff(q_keys) > 0) and _found(q_keys, gram_keys, gram_slot)
+                and _found(q_keys, diagonal, diagonal_slot)):
+            keys = q_keys
+            self.slot = np.concatenate([np.arange(q_keys.size), gram_slot])
+        else:
+            keys, slot = np.unique(np.concatenate([q_keys, gram_keys, diagonal]),
+                                   return_inverse=True)
+            # The diagonal's slots are not summed: it is in the pattern only.
+            self.slot = slot[: slot.size - n]
         self.entries = keys.size
         # Column-major keys are CSC order, in which cvxopt stores the matrix too, so a
         # refactorisation only replaces its values.
@@ -1035,6 +1047,13 @@ class _Symbolic:
         solution = cvxopt.matrix(np.ascontiguousarray(rhs, dtype=np.float64))  # a copy
         cholmod.solve(self.factor, solution)
         return np.asarray(solution).ravel()
+
+
+def _found(keys: NDArray[np.int64], wanted: NDArray[np.int64],
+           position: NDArray[np.intp]) -> bool:
+    """Whether every ``wanted`` key is at its ``position`` (searchsorted) in ``keys``."""
+    inside = position < keys.size
+    return bool(np.all(inside) and np.array_equal(keys[position], wanted))
 
 
 _SYMBOLIC: OrderedDict[bytes, list[_Symbolic]] = OrderedDict()

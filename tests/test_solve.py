@@ -924,3 +924,32 @@ def test_the_probe_sees_through_a_heavy_line_term():
         solver.refactor(singular)
     with pytest.raises(ValueError, match="singular"):
         ConformalSolver(singular, constraints, extra=extra)
+
+
+def test_the_symbolic_pattern_holds_q_and_the_gram_matrix_on_both_paths():
+    """P's lower triangle assembled from the slots equals tril(Q + c G^T G): with G^T G
+    inside Q's pattern (every row within one face, the bisection path) and with a row
+    coupling far vertices (outside it, the sorting path)."""
+    import scipy.sparse as sp
+
+    from retarget.solve import _Symbolic
+
+    mesh, problems = real_problems("hexagon")
+    solver = ConformalSolver(conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 60)),
+                             problems["border and points"])
+    q_ff, g_f = solver._core.q_ff, solver._core.g_f
+    n = q_ff.shape[0]
+    far = sp.csr_matrix(([1.0, -1.0], ([0, 0], [0, n - 1])), shape=(1, n))
+    for rows, within in ((g_f, True), (sp.vstack([g_f, far]).tocsr(), False)):
+        gram = (rows.T @ rows).tocsc()
+        symbolic = _Symbolic(b"test")
+        symbolic.assemble(q_ff, gram)
+        assert (symbolic.entries == sp.tril(q_ff).nnz) == within
+        values = np.bincount(symbolic.slot, weights=np.concatenate([
+            q_ff.data[symbolic.q_lower], 3.0 * gram.data[symbolic.gram_lower]]),
+            minlength=symbolic.entries)
+        indptr, indices, _ = symbolic.matrix.CCS
+        assembled = sp.csc_matrix((values, np.asarray(indices).ravel(),
+                                   np.asarray(indptr).ravel()), shape=(n, n))
+        expected = sp.tril(q_ff + 3.0 * gram)
+        assert abs(assembled - expected).max() <= 1e-14 * abs(expected).max()
