@@ -1027,8 +1027,9 @@ class _Symbolic:
         self.entries = keys.size
         # Column-major keys are CSC order, in which cvxopt stores the matrix too, so a
         # refactorisation only replaces its values.
-        self.matrix = cvxopt.spmatrix(
-            1.0, cvxopt.matrix(keys % n), cvxopt.matrix(keys // n), (n, n))
+        # (Values given as an array: a scalar one made it 1.5 ms at 1 MP, not 1.0.)
+        self.matrix = cvxopt.spmatrix(cvxopt.matrix(np.ones(keys.size)),
+                                      cvxopt.matrix(keys % n), cvxopt.matrix(keys // n), (n, n))
         self.factor = cholmod.symbolic(self.matrix)
 
     def factorise(self, values: NDArray[np.float64]) -> bool:
