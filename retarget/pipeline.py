@@ -575,7 +575,11 @@ FOLDOVER_NEAR_STIFFENING = 4.0
 #: Half width, in cell edges, of the band across the squeeze through each fold.
 FOLDOVER_BAND = 3.0
 #: Factor on the weight of the band's faces lighter than the band's median, each round.
-FOLDOVER_BAND_STIFFENING = 1.5
+#: Over the 18 photos of ``bench/pipeline.py --photos survey`` at the four aspect changes
+#: (0.3 MP), 1.5 / 2.0 / 2.5 / 3.0 took 235 / 203 / 198 / 203 rounds, with an
+#: importance-weighted face distortion of 1.00 / 0.97 / 1.03 / 1.04 times 1.5's on average
+#: (bench/objects.py: the same).
+FOLDOVER_BAND_STIFFENING = 2.0
 #: Largest weight local stiffening may reach, relative to the largest original weight.
 FOLDOVER_MAX_WEIGHT = 16.0
 #: Exponents t of the fallback blend ``w^(1 - t) * mean(w)^t`` towards uniform weights.
