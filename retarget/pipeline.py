@@ -629,16 +629,16 @@ def _refactoring_solve(
         ``solve(weights) -> (deformed, matrix)``.
     """
     first: NDArray[np.float64] | None = None
-    given = solver
 
     def solve(weights: NDArray[np.float64]) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
-        nonlocal solver, first, given
+        nonlocal solver, first
         matrix = conformal_energy_matrix(grid, coordinates, weights)
-        if given is not None:
-            given.refactor(matrix, extra=line_matrix)
-            first, given = weights, None
-        elif first is None:
-            solver, first = ConformalSolver(matrix, constraints, extra=line_matrix), weights
+        if first is None:
+            if solver is None:
+                solver = ConformalSolver(matrix, constraints, extra=line_matrix)
+            else:
+                solver.refactor(matrix, extra=line_matrix)
+            first = weights
         else:
             # Other positive weights of the same energy: singular only if the first was,
             # and conditioned at most the weights' spread worse (ConformalSolver.refactor),

@@ -590,10 +590,16 @@ class _QuadraticBlocks:
         shape, indptr, indices, source, added, _ = self._blocks[0]
         if added is None:
             return None
-        data = matrix.data
-        parts = (np.concatenate([data, [0.0]]) if self._is_complex else
-                 np.concatenate([data.real, data.imag, -data.imag, [0.0]]))
+        parts = self._parts(matrix)
         return _row_sum_norm(sp.csc_matrix((parts[source], indices, indptr), shape=shape))
+
+    def _parts(self, matrix: sp.csr_matrix) -> NDArray:
+        """The values the maps index: the data (complex problems) or its real part,
+        imaginary part and negated imaginary part, then a 0 for "no entry"."""
+        data = matrix.data
+        if self._is_complex:
+            return np.concatenate([data, [0.0]])
+        return np.concatenate([data.real, data.imag, -data.imag, [0.0]])
 
     def take_extra(self, extra: sp.csr_matrix | None) -> bool:
         """Use ``extra``'s values if it has the pattern the maps were made for (then
@@ -608,9 +614,7 @@ class _QuadraticBlocks:
     def split(self, matrix: sp.csr_matrix) -> tuple[sp.csc_matrix, sp.csc_matrix]:
         """``(Q_ff, Q_fa)`` for a matrix of this pattern (:meth:`matches`), owning their
         arrays."""
-        data = matrix.data
-        parts = (np.concatenate([data, [0.0]]) if self._is_complex else
-                 np.concatenate([data.real, data.imag, -data.imag, [0.0]]))
+        parts = self._parts(matrix)
         blocks = []
         for shape, indptr, indices, source, added, _ in self._blocks:
             values = parts[source] if added is None else parts[source] + added
