@@ -418,9 +418,12 @@ def _overlap_suspects(
 
     A mesh of positively oriented simple faces whose interior vertices keep an angle sum
     of 2 pi is locally injective, so only these can overlap: a face whose interior angles
-    do not sum to ``(n - 2) pi`` (self-intersecting, or flipped), and every face around an
+    do not sum to ``(n - 2) pi`` (self-intersecting, or flipped), every face around an
     interior vertex (one whose source angle sum is 2 pi) whose deformed angle sum is not
-    2 pi (the faces around it wind twice). Angles are taken in [0, 2 pi).
+    2 pi (the faces around it wind twice), and a face whose edges cross although its
+    angles sum to ``(n - 2) pi`` (a hexagon squeezed on a 1 MP warp crossed two edges so,
+    and overlapped both neighbours of its crossing), with every face whose deformed
+    bounding box meets that face's. Angles are taken in [0, 2 pi).
     """
     sides = targets.shape[1]
 
@@ -440,7 +443,42 @@ def _overlap_suspects(
                           minlength=count)
     interior = np.abs(regular - 2 * np.pi) <= ANGLE_SUM_TOLERANCE
     winding = interior & (np.abs(at_vertex - 2 * np.pi) > ANGLE_SUM_TOLERANCE)
-    return bad | winding[faces].any(axis=1)
+    crossed = _crossing_edges(targets)
+    return bad | winding[faces].any(axis=1) | _boxes_meet(targets, crossed)
+
+
+def _crossing_edges(polygons: NDArray[np.complex128]) -> NDArray[np.bool_]:
+    """Polygons two of whose non-adjacent edges cross or touch: (F,) bool.
+
+    Edges ``a -> b`` and ``c -> d`` meet when ``c`` and ``d`` are not strictly on one side
+    of ``a b`` and ``a``, ``b`` not strictly on one side of ``c d`` (collinear overlaps
+    count: a degenerate face is suspected too).
+    """
+    sides = polygons.shape[1]
+    first, second = (np.array(v, dtype=np.intp) for v in zip(*[
+        (i, j) for i in range(sides) for j in range(i + 2, sides)
+        if not (i == 0 and j == sides - 1)], strict=True)) if sides > 3 else (
+            np.zeros(0, np.intp), np.zeros(0, np.intp))
+    a, b = polygons[:, first], polygons[:, (first + 1) % sides]
+    c, d = polygons[:, second], polygons[:, (second + 1) % sides]
+
+    def side(p, q, r):  # sign of the cross product (q - p) x (r - p)
+        return np.sign(((q - p).conj() * (r - p)).imag)
+
+    meet = ((side(a, b, c) * side(a, b, d) <= 0) & (side(c, d, a) * side(c, d, b) <= 0))
+    return meet.any(axis=1)
+
+
+def _boxes_meet(polygons: NDArray[np.complex128], chosen: NDArray[np.bool_]
+                ) -> NDArray[np.bool_]:
+    """Polygons whose bounding box meets that of a chosen one (the chosen included)."""
+    if not chosen.any():
+        return chosen
+    x, y = polygons.real, polygons.imag
+    x0, x1, y0, y1 = x.min(axis=1), x.max(axis=1), y.min(axis=1), y.max(axis=1)
+    index = np.flatnonzero(chosen)  # a handful: (F, k) is small
+    return ((x0[:, None] <= x1[index]) & (x0[index] <= x1[:, None])
+            & (y0[:, None] <= y1[index]) & (y0[index] <= y1[:, None])).any(axis=1)
 
 
 def _disjoint_groups(

@@ -504,20 +504,87 @@ def test_overlap_suspects_are_the_faces_that_can_overlap(mesh):
     moved = (0.7 + 0.2j) * mesh.vertices + 3 - 2j
     assert not _overlap_suspects(faces, source, moved[faces]).any()
     # An interior vertex pushed across its neighbours: faces around it intersect
-    # themselves, and the vertices next to it wind twice; faces two rings away are not
-    # suspected.
+    # themselves, and the vertices next to it wind twice; faces three rings away are not
+    # suspected (those two rings away are when their bounding boxes meet a face whose
+    # edges cross).
     interior = np.argmin(np.abs(mesh.vertices - (mesh.width + 1j * mesh.height) / 2))
     pushed = mesh.vertices.copy()
     pushed[interior] += 2.5 * mesh.edge
     suspects = _overlap_suspects(faces, source, pushed[faces])
     around = (faces == interior).any(axis=1)
     ring = np.isin(faces, faces[around]).any(axis=1)
-    assert suspects[around].all() and not suspects[~ring].any()
+    second = np.isin(faces, faces[ring]).any(axis=1)
+    assert suspects[around].all() and not suspects[~second].any()
     _, overlap_mesh, deformed, _ = _overlapping_warp()
     polygons = deformed[overlap_mesh.faces]
     assert (signed_area(polygons) > 0).all()
     assert _overlap_suspects(overlap_mesh.faces, overlap_mesh.vertices[overlap_mesh.faces],
                              polygons).sum() >= 2
+
+
+def _claimed_twice(targets, rows, cols):
+    """The usable faces holding a pixel centre another usable face holds too (the
+    rasteriser's own crossing rule, every pixel of every bounding box)."""
+    from retarget.render import _inside_polygons
+
+    index = np.flatnonzero(signed_area(targets) > 0)
+    polygons = targets[index]
+    x0 = np.clip(np.ceil(polygons.real.min(axis=1)), 0, cols).astype(np.int64)
+    x1 = np.clip(np.floor(polygons.real.max(axis=1)), -1, cols - 1).astype(np.int64)
+    y0 = np.clip(np.ceil(polygons.imag.min(axis=1)), 0, rows).astype(np.int64)
+    y1 = np.clip(np.floor(polygons.imag.max(axis=1)), -1, rows - 1).astype(np.int64)
+    width, height = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
+    owner = np.repeat(np.arange(index.size), width * height)
+    local = np.arange(owner.size) - np.repeat(np.cumsum(width * height) - width * height,
+                                              width * height)
+    px, py = x0[owner] + local % width[owner], y0[owner] + local // width[owner]
+    hit = _inside_polygons(polygons, owner, px.astype(float), py.astype(float))
+    pixel = (py * cols + px)[hit]
+    twice = np.bincount(pixel, minlength=rows * cols)[pixel] > 1
+    return np.unique(index[owner[hit][twice]])
+
+
+@pytest.mark.parametrize("name", ["immunohistochemistry", "text"])
+def test_every_face_sharing_a_pixel_is_an_overlap_suspect(name):
+    # Strong squeezes of small photos: some hexagons cross two of their edges with their
+    # angles still summing to 4 pi, and overlap their neighbours with no vertex winding
+    # twice (the angle tests alone missed 11 of the text warp's 18 overlapping faces).
+    from retarget.render import _crossing_edges, _overlap_suspects
+
+    photo = cv2.resize(getattr(skimage.data, name)(), (421, 237),
+                       interpolation=cv2.INTER_AREA)
+    result = retarget(photo, aspect="1:1", crop="none", threads=1)
+    half = 0.5 + 0.5j
+    faces = result.mesh.faces
+    targets = (result.deformed - half)[faces]
+    twice = _claimed_twice(targets, *result.image.shape[:2])
+    assert twice.size >= 2
+    crossed = _crossing_edges(targets)
+    assert crossed.any() and (signed_area(targets[crossed]) > 0).all()
+    suspects = _overlap_suspects(faces, (result.mesh.vertices - half)[faces], targets)
+    assert suspects[twice].all()
+    # So the render is the same whatever the threads' timing and number.
+    mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - half)
+    shape = result.image.shape[:2]
+    first = render(photo, mesh, result.deformed - half, shape, threads=2)
+    for threads in (2, 2, 2, 1):
+        again = render(photo, mesh, result.deformed - half, shape, threads=threads)
+        np.testing.assert_array_equal(again.source_map, first.source_map)
+
+
+def test_crossing_edges_of_polygons():
+    from retarget.render import _crossing_edges
+
+    hexagon = np.exp(2j * np.pi * np.arange(6) / 6)
+    notched = hexagon.copy()
+    notched[0] = 0.2  # reflex but simple
+    bowtie = np.array([0, 1, 1j, 1 + 1j])
+    twisted = hexagon[[0, 1, 2, 4, 3, 5]]  # edges 2 -> 4 and 3 -> 5 cross
+    found = _crossing_edges(np.array([hexagon, notched, twisted]))
+    np.testing.assert_array_equal(found, [False, False, True])
+    np.testing.assert_array_equal(_crossing_edges(np.array([bowtie, [0, 1, 1 + 1j, 1j]])),
+                                  [True, False])
+    assert _crossing_edges(np.exp(2j * np.pi * np.arange(3) / 3)[None]).tolist() == [False]
 
 
 def test_overlapping_faces_render_the_same_in_every_run():
