@@ -3,8 +3,11 @@
 One kernel, :func:`render_faces`, rasterises every usable deformed face over its bounding
 box clipped to the output and inverts the face's barycentric map at each covered pixel
 centre, writing the source position into a ``(rows, cols, 2)`` float32 map. It runs in
-parallel over faces (``prange``); a pixel belongs to at most one face by the tie rule, so
-no two faces of a fold-free mesh write the same pixel. Faces that may overlap (a fold,
+parallel over faces, each thread taking the next :data:`CHUNK` faces in mesh order from
+one atomic counter (:func:`_fetch_add`) as it finishes the last, so that no thread waits
+for another with a costlier part of the mesh; a pixel belongs to at most one face by the
+tie rule, so no two faces of a fold-free mesh write the same pixel, and which thread
+renders a face changes nothing. Faces that may overlap (a fold,
 or a face that intersects itself, with positive signed area) would race for a pixel, so
 :func:`retarget.render.render` gives them to later calls in groups of disjoint bounding
 boxes, and the result is the same in every run.
@@ -106,7 +109,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 #: Step halvings tried before a pixel is given up.
 MAX_BACKTRACKS = 12
@@ -356,7 +362,7 @@ def _triangulated_inverse(P, n, wx, wy):
 @njit(cache=True, parallel=True, error_model="numpy")
 def render_faces(
     src_x, src_y, tgt_x, tgt_y, usable, family, tol, max_iter, step, budget, source_map,
-    covered, stats,
+    covered, stats, threads,
 ):
     """Rasterise and invert every usable face (module notes), in parallel over faces.
 
@@ -379,24 +385,57 @@ def render_faces(
     source_map : (rows, cols, 2) float32 array, written at covered pixels
     covered : (rows, cols) uint8 array, set to 1 at covered pixels
     stats : (F, 4) int64 array, written: pixels, iteration sum, iteration max, not converged
+    threads : int
+        numba's thread count for the call (:func:`numba.get_num_threads` in the caller;
+        compiled code that asks for it cannot be cached).
     """
-    for f in prange(src_x.shape[0]):
-        stats[f, 0] = 0
-        stats[f, 1] = 0
-        stats[f, 2] = 0
-        stats[f, 3] = 0
-        done = False
-        if usable[f] != 0 and step >= 2 and family == 1:
-            done = _render_face_lattice(
-                src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
-                _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step), budget,
-                source_map, covered, stats[f],
-            )
-        if usable[f] != 0 and not done:
-            _render_face(
-                src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter, source_map,
-                covered, stats[f],
-            )
+    stats[:] = 0
+    order = np.flatnonzero(usable)
+    chunks = (order.size + CHUNK - 1) // CHUNK
+    # Faces cost from a few to hundreds of microseconds, in patches (the squeezed side, a
+    # fold): prange's static halves (measured per face, 1 MP, 14 warps) gave one of two
+    # threads 1-14% more work than the other, and chunksize does not help under the omp
+    # layer (its loop is static too). So each thread takes the next chunk as it finishes
+    # one: 4-9% off the render on 4 of 5 warps, 2 threads.
+    next_chunk = np.zeros(1, dtype=np.int64)
+    for _ in prange(max(1, min(threads, chunks))):
+        while True:
+            k = _fetch_add(next_chunk, 1)
+            if k >= chunks:
+                break
+            for f in order[k * CHUNK:(k + 1) * CHUNK]:
+                done = False
+                if step >= 2 and family == 1:
+                    done = _render_face_lattice(
+                        src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                        _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step), budget,
+                        source_map, covered, stats[f],
+                    )
+                if not done:
+                    _render_face(
+                        src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                        source_map, covered, stats[f],
+                    )
+
+
+#: Faces per chunk of :func:`render_faces`' dynamic schedule.
+CHUNK = 4
+
+
+@intrinsic
+def _fetch_add(typingctx, counter, value):
+    """Atomically add ``value`` to ``counter[0]`` (int64 array); returns the old value."""
+    sig = types.int64(counter, value)
+
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        pointer = cgutils.get_item_pointer(
+            context, builder, signature.args[0], array, [ir.Constant(ir.IntType(64), 0)]
+        )
+        delta = context.cast(builder, args[1], signature.args[1], types.int64)
+        return builder.atomic_rmw("add", pointer, delta, "monotonic")
+
+    return sig, codegen
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -504,7 +504,8 @@ def _render_compiled(
     arrays = (np.ascontiguousarray(source.real), np.ascontiguousarray(source.imag),
               np.ascontiguousarray(targets.real), np.ascontiguousarray(targets.imag))
     previous = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    workers = max(1, min(threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(workers)
     try:
         for rendered in passes:
             if not rendered.any():
@@ -512,7 +513,7 @@ def _render_compiled(
             pass_stats = np.zeros_like(stats)
             _raster.render_faces(
                 *arrays, rendered.astype(np.uint8), _raster.FAMILY_CODES[coordinates], tol,
-                max_iter, step, REFINE_TOLERANCE, source_map, covered, pass_stats,
+                max_iter, step, REFINE_TOLERANCE, source_map, covered, pass_stats, workers,
             )
             stats[rendered] = pass_stats[rendered]
     finally:

@@ -95,7 +95,7 @@ def _kernel(mesh, deformed, shape, family, step, tol):
         np.ascontiguousarray(source.real), np.ascontiguousarray(source.imag),
         np.ascontiguousarray(targets.real), np.ascontiguousarray(targets.imag),
         (signed_area(targets) > 0).astype(np.uint8), _raster.FAMILY_CODES[family], tol, 50,
-        step, REFINE_TOLERANCE, source_map, covered, stats,
+        step, REFINE_TOLERANCE, source_map, covered, stats, numba.get_num_threads(),
     )
     return source_map, covered.astype(bool), stats
 
@@ -539,6 +539,52 @@ def test_overlapping_faces_render_the_same_in_every_run():
     # interleaved).
     alone = render(photo, mesh, deformed, shape, threads=1)
     np.testing.assert_array_equal(alone.source_map, first.source_map)
+
+
+@numba.njit(parallel=True)
+def _take_tickets(count, workers, counter):
+    """The schedule of render_faces: workers take numbers from one counter until none is
+    left; how often each number was taken."""
+    taken = np.zeros(count, dtype=np.int64)
+    for _ in numba.prange(workers):
+        while True:
+            k = _raster._fetch_add(counter, 1)
+            if k >= count:
+                break
+            taken[k] += 1
+    return taken
+
+
+def test_the_schedule_hands_out_every_chunk_once():
+    for workers in (1, 2, 5):
+        counter = np.zeros(1, dtype=np.int64)
+        taken = _take_tickets(20000, workers, counter)
+        assert (taken == 1).all()
+        assert counter[0] == 20000 + workers  # each worker's last, empty-handed, draw
+
+
+def test_the_kernel_renders_each_usable_face_once_whatever_the_schedule(pipeline_solve):
+    _, mesh, deformed, shape = pipeline_solve
+    faces = np.asarray(mesh.faces)
+    targets = deformed[faces]
+    usable = signed_area(targets) > 0
+    kept = usable & (np.arange(faces.shape[0]) % 3 != 0)  # holes in the list of faces
+    arrays = [np.ascontiguousarray(a) for a in (mesh.vertices[faces].real,
+              mesh.vertices[faces].imag, targets.real, targets.imag)]
+    labels = _locate_on_lattice(targets, 0.0, 0.0, 1.0, shape[1], shape[0]).reshape(shape)
+    runs = []
+    for workers in (1, 2, 3):  # 3 workers on at most 2 threads
+        source_map = np.zeros((*shape, 2), dtype=np.float32)
+        covered = np.zeros(shape, dtype=np.uint8)
+        stats = np.full((faces.shape[0], 4), -1, dtype=np.int64)
+        _raster.render_faces(*arrays, kept.astype(np.uint8), 1, 1e-3, 50, 5, REFINE_TOLERANCE,
+                             source_map, covered, stats, workers)
+        np.testing.assert_array_equal(covered.astype(bool), (labels >= 0) & kept[labels])
+        assert (stats[~kept] == 0).all() and (stats[kept, 0] > 0).all()
+        runs.append((source_map, stats))
+    for source_map, stats in runs[1:]:
+        np.testing.assert_array_equal(source_map, runs[0][0])
+        np.testing.assert_array_equal(stats, runs[0][1])
 
 
 def test_the_render_does_not_depend_on_the_threads(pipeline_solve):
