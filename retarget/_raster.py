@@ -38,8 +38,14 @@ pixel of a span on, the start is the quadratic extrapolation ``3 z_1 - 3 z_2 + z
 the previous three pixels' solutions, each corrected by the last inverse Jacobian applied
 to its residual (so the history is much better than ``tol``), and this confident start
 is checked with the values alone (no derivatives, ~40% of a full evaluation): most pixels
-cost one such evaluation. Otherwise (the start misses ``tol``, or the first three pixels
-of a span) the Jacobian is evaluated and Newton proceeds; the second and third pixels
+cost one such evaluation. A confident start that misses ``tol`` by at most
+:data:`CHORD_RESIDUAL` times first takes one step with the carried Jacobian (the chord
+method), its end checked with the values alone: on the faces ``"fast"`` renders pixel by
+pixel (distorted ones, where 70% of the starts missed ``tol = 1e-3``) that cost two
+evaluations without derivatives instead of two with, and took 6-26% off that path's
+time (1 MP, three warps; ``"exact"``'s ``tol`` is mostly missed by more: 0-10%).
+Otherwise (the start misses ``tol`` by more, the chord step missed, or the first three
+pixels of a span) the Jacobian is evaluated and Newton proceeds; the second and third pixels
 start from the previous one plus the inverse Jacobian's column ``dz/dx``, the first pixel
 of a row from the first pixel of the previous row (first order), the face's first pixel
 from the reverse map (the mean value map of the deformed face onto the source face) or,
@@ -146,6 +152,9 @@ TRUST = 0.1
 
 #: Pixels of a span before the history predictor (quadratic extrapolation) takes over.
 HISTORY = 3
+#: A history prediction that misses ``tol`` by at most this factor is corrected by one
+#: step with the carried Jacobian, checked with values only, before Newton proper.
+CHORD_RESIDUAL = 30.0
 
 # Rows of the packed per-face array ``P`` (one array argument keeps calls cheap: numba
 # reference-counts every array passed to a function).
@@ -638,6 +647,7 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                     backtracks = 0
                     dx = dy = 0.0
                     acc_ex = acc_ey = 0.0
+                    chord = False  # evaluating the end of a chord step (values only)
                     while True:
                         out = _three_point_core(P, n, p, qx, qy, full)
                         if out[6] < NEAR_EDGE * s_scale:
@@ -654,8 +664,34 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                                 qx, qy = scx, scy
                                 continue
                             if r > tol and not full:
+                                if r <= CHORD_RESIDUAL * tol:
+                                    # Close: one step with the carried Jacobian (the
+                                    # chord method), its end checked with values only.
+                                    dx, dy, ok = _inverse_step(
+                                        fz_re, fz_im, fzb_re, fzb_im, ex, ey
+                                    )
+                                    if ok:
+                                        zx, zy, res = qx, qy, r
+                                        acc_ex, acc_ey = ex, ey
+                                        qx = zx + dx
+                                        qy = zy + dy
+                                        trial = chord = True
+                                        continue
                                 full = True  # the same point again, with the Jacobian
                                 continue
+                        elif chord:
+                            chord = False
+                            if r < res:
+                                steps += 1
+                                zx, zy, res = qx, qy, r
+                                acc_ex, acc_ey = ex, ey
+                                if res <= tol or steps >= max_iter:
+                                    break
+                            # Missed: Newton from the better point, with its Jacobian.
+                            trial = False
+                            full = True
+                            qx, qy = zx, zy
+                            continue
                         elif not r < res:  # also for NaN
                             backtracks += 1
                             if backtracks >= MAX_BACKTRACKS:

@@ -256,6 +256,32 @@ def test_non_convex_face_covered_once(cat, mesh):
     assert np.abs(compiled.source_map - reference.source_map).max() < 1e-3
 
 
+def test_per_pixel_path_meets_its_tolerance_on_distorted_faces(cat, mesh):
+    # Jittered vertices: non-convex and far-from-affine faces, on which the history
+    # predictor often misses tol and the chord step (carried Jacobian, values-only check)
+    # takes over. Whatever path a pixel took, it is accepted only within tol.
+    rows, cols = cat.shape[:2]
+    inner = np.ones(mesh.vertices.size)
+    inner[mesh.boundary] = 0.0  # the outline stays the image's
+    jitter = np.random.default_rng(3).normal(0, 7.0, mesh.vertices.size) * inner
+    deformed = mesh.vertices + jitter * np.exp(1j * np.arange(mesh.vertices.size))
+    targets = deformed[mesh.faces]
+    assert (signed_area(targets) > 0).all()
+    edges = np.roll(targets, -1, axis=1) - targets
+    turns = np.imag(np.conj(edges) * np.roll(edges, -1, axis=1))
+    assert (turns < 0).any(axis=1).sum() >= 8
+    shape = (rows, cols)
+    for tol in (1e-3, 1e-6):
+        source_map, covered, stats = _kernel(mesh, deformed, shape, "mean_value", 0, tol)
+        assert covered.all() and stats[:, 3].sum() == 0
+        assert stats[:, 0].sum() == rows * cols  # every pixel inverted once
+        residual = _forward_residual(mesh, deformed, shape, source_map, "mean_value")
+        assert residual.max() < tol + 1e-4  # + float32 rounding of the positions
+    # The fast and exact maps agree to the fast tolerance's effect.
+    fast_map = _kernel(mesh, deformed, shape, "mean_value", 0, 1e-3)[0]
+    assert np.abs(fast_map - source_map).max() < 0.01
+
+
 def test_coverage_matches_numpy_engine_pixel_for_pixel(cat, mesh):
     rows, cols = cat.shape[:2]
     deformed = 0.55 * mesh.vertices + 3.3 + 1.7j
