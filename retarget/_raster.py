@@ -82,10 +82,16 @@ differences) is at most ``budget``, and it holds no vertex of the face (the map'
 points); the other cells' pixels are inverted one by one from the interpolant (or the
 previous pixel, the nearest good corner, the reverse map, in turn while Newton fails).
 In a cell whose corners converged but whose estimate missed (or that holds a vertex), a
-pixel first tries the interpolant with the values alone: it is taken if the forward
-residual times the largest inverse derivative at the cell's corners (a first-order bound
-on the source error) is within ``budget``; at 1 MP this spares about 85% of those
-inversions and 10-15% of the kernel's time.
+pixel first tries the interpolant with the values alone: if the forward residual ``e``
+times the largest inverse derivative at the cell's corners (a first-order bound on the
+source error) is within :data:`ROUGH_BOUND` budgets, it takes the interpolant plus the
+corners' inverse derivative, interpolated to the pixel, applied to ``e`` (one chord step,
+no evaluation), which leaves a second-order error. Against ``"exact"`` on 13 retarget
+warps at 1 MP those pixels came within 0.0087 px (99.9% within 0.0011 px), where the
+uncorrected interpolant taken within one budget came within 0.011 px (99.9% 0.0087 px):
+they were most of the render's 0.1% worst pixels, and the step halved its 99.9th
+percentile deviation. At 1 MP the check spares 92% of those inversions (85% within one
+budget).
 If one of them still fails, the face is redone pixel by pixel. In this mode a Newton
 step shorter than :data:`TRUST` source pixels is taken without evaluating its end.
 
@@ -142,6 +148,11 @@ AFFINE_DEVIATION = 0.25
 #: Largest stretch of a face's inverse map (source pixels per output pixel) at which the
 #: lattice keeps the full step (:func:`_face_step`).
 STEP_STRETCH = 1.5
+
+#: A rough cell's pixel takes its interpolant, corrected by one step with the corners'
+#: inverse derivative, if the uncorrected value's first-order error bound is within this
+#: many budgets (:func:`_render_face_lattice`).
+ROUGH_BOUND = 2.0
 
 #: Newton steps shorter than this (source pixels) are taken unverified by ``"fast"``. On
 #: the faces the lattice takes (convex, near affine) the source error after such a step
@@ -1055,6 +1066,8 @@ def _vertex_cells(tx, ty, h, k0, i0, ncell, ni):
 
 #: The interpolant of a cell that has none (its pixels are inverted one by one).
 _NO_INTERPOLANT = (0.0,) * 16
+#: The inverse derivatives of a row of a cell that has none (:func:`_corner_jacobian_row`).
+_NO_JACOBIAN = (0.0,) * 8
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1103,6 +1116,25 @@ def _interpolant_row(c, u):
         c[9] + u * (c[10] + u * c[11]),
         c[12] + u * c[13],
         c[14] + u * c[15],
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _corner_jacobian_row(L, kk, i, u):
+    """The inverse derivatives ``dg/dx``, ``dg/dy`` at the corners of cell ``(kk, i)``,
+    linear down its left edge to the row's fraction ``u``, and from there the change to
+    the right edge's: ``(xx, xy, yx, yy)`` (``dg/dx = xx + i xy``, ``dg/dy = yx + i yy``)
+    at the left edge, then the same four changes."""
+    lxx = L[kk, i, _GXX] + u * (L[kk + 1, i, _GXX] - L[kk, i, _GXX])
+    lxy = L[kk, i, _GXY] + u * (L[kk + 1, i, _GXY] - L[kk, i, _GXY])
+    lyx = L[kk, i, _GYX] + u * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
+    lyy = L[kk, i, _GYY] + u * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
+    return (
+        lxx, lxy, lyx, lyy,
+        L[kk, i + 1, _GXX] + u * (L[kk + 1, i + 1, _GXX] - L[kk, i + 1, _GXX]) - lxx,
+        L[kk, i + 1, _GXY] + u * (L[kk + 1, i + 1, _GXY] - L[kk, i + 1, _GXY]) - lxy,
+        L[kk, i + 1, _GYX] + u * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX]) - lyx,
+        L[kk, i + 1, _GYY] + u * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY]) - lyy,
     )
 
 
@@ -1275,6 +1307,9 @@ def _render_face_lattice(
                     continue
                 wy = float(row)
                 previous = (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                jacobian = _NO_JACOBIAN
+                if ok == _ROUGH:
+                    jacobian = _corner_jacobian_row(L, kk, i, (row - top) * inv_h)
                 for c in range(c_lo, c_hi + 1):
                     wx = float(c)
                     zx = zy = 0.0
@@ -1284,14 +1319,24 @@ def _render_face_lattice(
                         zx = ax + sl * (bx + sl * cx2)
                         zy = ay + sl * (by + sl * cy2)
                         # A rough cell's interpolant is often better than its error
-                        # bound: take it where the forward residual, mapped back through
-                        # the largest inverse derivative at the cell's corners, meets the
-                        # budget (values only: about 40% of a Newton evaluation).
+                        # bound. The forward residual e there (values only: about 40% of
+                        # a Newton evaluation) times the largest inverse derivative at
+                        # the cell's corners bounds its error to first order; within
+                        # ROUGH_BOUND budgets, one step with the corners' inverse
+                        # derivative interpolated to the pixel (no evaluation) leaves a
+                        # second-order error (module notes).
                         check = _three_point_core(P, n, p, zx, zy, False)
                         if check[6] >= NEAR_EDGE * s_scale:
                             ex = wx - check[0]
                             ey = wy - check[1]
-                            accepted = (ex * ex + ey * ey) * slope2 <= budget * budget
+                            accepted = (ex * ex + ey * ey) * slope2 <= (
+                                ROUGH_BOUND * budget) ** 2
+                            if accepted:
+                                t = sl * inv_h
+                                zx += (jacobian[0] + t * jacobian[4]) * ex + (
+                                    jacobian[2] + t * jacobian[6]) * ey
+                                zy += (jacobian[1] + t * jacobian[5]) * ex + (
+                                    jacobian[3] + t * jacobian[7]) * ey
                     if not accepted:
                         count += 1
                         zx, zy, res, steps, its, fz_re, fz_im, fzb_re, fzb_im, have = (

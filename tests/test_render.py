@@ -171,6 +171,10 @@ def test_fast_on_the_pipeline_solve(pipeline_solve, family):
     assert np.quantile(deviation, 0.999) < 0.01
     if family == "mean_value":  # the lattice path: fewer inversions than pixels
         assert fast.inverted_points < 0.95 * shape[0] * shape[1]
+        # A rough cell's pixels take the interpolant plus one step with the corners'
+        # inverse derivative: they were most of the 1% worst (99% at 0.0072 px before the
+        # step, 0.0029 px with it).
+        assert np.quantile(deviation, 0.99) < 0.4 * REFINE_TOLERANCE
     # The forward map of fast's source positions hits the pixel centres.
     if exact.uncovered_pixels == 0:
         residual = _forward_residual(mesh, deformed, shape, fast.source_map, family)
@@ -507,7 +511,7 @@ def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
     assert fast.not_converged == exact.not_converged
     deviation = np.hypot(*(fast.source_map - exact.source_map).transpose(2, 0, 1))
     assert deviation.max() < 0.05
-    assert np.quantile(deviation, 0.99) < REFINE_TOLERANCE
+    assert np.quantile(deviation, 0.99) < 0.4 * REFINE_TOLERANCE
 
 
 def _overlapping_warp():
