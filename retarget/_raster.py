@@ -60,12 +60,15 @@ by, on which lattice points were seen to converge, so they stay per pixel). Face
 that are not convex or are far from an affine image of their source face
 (:data:`AFFINE_DEVIATION`; their maps can be far from injective, Newton's answer then
 depends on the start) take the per-pixel path. Otherwise, per face, on a lattice of
-step ``h``, the given step shrunk where the face is squeezed (:func:`_face_step`; at
-16:9 -> 1:1 and 4:3 -> 9:16 the full step left a third of the faces over the budget,
-inverted pixel by pixel, and the render took 1.3-1.5x its 4:3 -> 1:1 time): (1) the
-spans of every row, as above (a convex face has at most one per row), marked covered at once; (2)
-the inverse ``g`` and its exact derivatives ``dg/dx``,
-``dg/dy`` (from the Jacobian) at the points ``(i h, j h)`` of the global lattice that
+steps ``hx`` (columns) and ``hy`` (rows), the given step shrunk along each axis where
+the face is squeezed along it (:func:`_face_step`; at 16:9 -> 1:1 and 4:3 -> 9:16 the
+full step left a third of the faces over the budget, inverted pixel by pixel, and the
+render took 1.3-1.5x its 4:3 -> 1:1 time; shrinking both axes by the largest stretch,
+as before, took 8-11% more kernel time there and at 1:1 -> 16:9 than each axis by its
+own, with 1.1-1.2x the lattice points and a slightly higher 99.9% deviation): (1) the
+spans of every row, as above (a convex face has at most one per row), marked covered at
+once; (2) the inverse ``g`` and its exact derivatives ``dg/dx``,
+``dg/dy`` (from the Jacobian) at the points ``(i hx, j hy)`` of the global lattice that
 are corners of a cell holding a covered pixel of the face; the face's own map is used
 (extended past the face where a corner lies outside it), so no interpolation crosses an
 edge, where the inverse has kinks; starts are second order from the previous two lattice
@@ -73,7 +76,7 @@ points of the row (or column); (3) cell by cell, every covered pixel from its ce
 interpolant (computed once per cell, as polynomials in the row's fraction of the cell;
 a good cell's pixels are written by a branch-free loop per row):
 bilinear in the corner values plus the quadratic correction
-``- (s (h - s) g_xx + t (h - t) g_yy) / 2`` with ``g_xx``, ``g_yy`` from the corner
+``- (s (hx - s) g_xx + t (hy - t) g_yy) / 2`` with ``g_xx``, ``g_yy`` from the corner
 derivatives (linear in the other coordinate), exact for quadratic maps and continuous
 across the face's cells. A cell is interpolated only if its four corners converged and
 its a-posteriori error estimate (:func:`_cell_error`: the values against the
@@ -426,10 +429,10 @@ def render_faces(
             for f in order[k * CHUNK:(k + 1) * CHUNK]:
                 done = False
                 if step >= 2 and family == 1:
+                    hx, hy = _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step)
                     done = _render_face_lattice(
-                        src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
-                        _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step), budget,
-                        source_map, covered, stats[f],
+                        src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter, hx,
+                        hy, budget, source_map, covered, stats[f],
                     )
                 if not done:
                     _render_face(
@@ -460,12 +463,17 @@ def _fetch_add(typingctx, counter, value):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _face_step(sx, sy, tx, ty, step):
-    """The lattice step of one face: ``step`` shrunk where the face is squeezed.
+    """The lattice steps ``(hx, hy)`` of one face: ``step`` shrunk along each axis where
+    the face is squeezed along it.
 
-    The bilinear error of a cell grows as ``(h s)^3`` with ``s`` the largest stretch of
-    the inverse map (source pixels per output pixel); past :data:`STEP_STRETCH` the step
-    shrinks as ``1 / s`` so that the cells keep meeting the budget instead of being
-    inverted pixel by pixel. ``s`` is that of the least-squares affine fit of the face.
+    The interpolation error of a cell grows as ``(hx s_x)^3`` along x (and with the mixed
+    powers of ``hx s_x`` and ``hy s_y``), ``s_x = |dg/dx|`` the stretch of the inverse map
+    along x (source pixels per output pixel), likewise along y; past
+    :data:`STEP_STRETCH` an axis's step shrinks as ``1 / s`` so that the cells keep
+    meeting the budget instead of being inverted pixel by pixel. Per axis, not by the
+    largest stretch: a retarget squeezes mostly along one axis, and a 4:3 -> 9:16 warp
+    (``s_x`` about 2.4) kept 3 x 3 cells where 3 x 5 meet the budget as well. ``s_x``,
+    ``s_y`` are those of the least-squares affine fit of the face.
     """
     n = sx.shape[0]
     scx = scy = tcx = tcy = 0.0
@@ -490,18 +498,23 @@ def _face_step(sx, sy, tx, ty, step):
         qy += v * (ty[j] - tcy)
     det = a * c - b * b
     if not det > 0:
-        return step
+        return step, step
+    # The fit t - tc = (u, v) C; its inverse's rows are dg/dx and dg/dy.
     c11 = (c * px - b * qx) / det
     c12 = (c * py - b * qy) / det
     c21 = (a * qx - b * px) / det
     c22 = (a * qy - b * py) / det
-    frob = c11 * c11 + c12 * c12 + c21 * c21 + c22 * c22
     jac = abs(c11 * c22 - c12 * c21)
-    smallest2 = 0.5 * (frob - math.sqrt(max(frob * frob - 4.0 * jac * jac, 0.0)))
-    if not smallest2 > 0:
-        return 2
-    stretch = 1.0 / math.sqrt(smallest2)
-    if stretch <= STEP_STRETCH:
+    if not jac > 0:
+        return 2, 2
+    return (_axis_step(step, math.hypot(c22, c12) / jac),
+            _axis_step(step, math.hypot(c21, c11) / jac))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _axis_step(step, stretch):
+    """``step`` shrunk as ``1 / stretch`` past :data:`STEP_STRETCH`, at least 2."""
+    if not stretch > STEP_STRETCH:
         return step
     return max(2, min(step, int(step * STEP_STRETCH / stretch)))
 
@@ -872,27 +885,28 @@ def _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell_error(L, j, i, h):
+def _cell_error(L, j, i, hx, hy):
     """A-posteriori bound on the interpolation error in lattice cell ``(j, i)`` (notes)."""
     # Values against derivatives along the four edges: |dz - h (g_a + g_b) / 2| is
     # h^3 |D^3 g| / 12 for a smooth map, large across a kink or a change of branch.
     # Squared norms, one square root each at the end (hypot is several times slower).
     gap2 = 0.0
     for a, b, c, d in ((j, i, j, i + 1), (j + 1, i, j + 1, i + 1)):
-        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * h * (L[a, b, _GXX] + L[c, d, _GXX])
-        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * h * (L[a, b, _GXY] + L[c, d, _GXY])
+        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * hx * (L[a, b, _GXX] + L[c, d, _GXX])
+        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * hx * (L[a, b, _GXY] + L[c, d, _GXY])
         gap2 = max(gap2, ex * ex + ey * ey)
     for a, b, c, d in ((j, i, j + 1, i), (j, i + 1, j + 1, i + 1)):
-        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * h * (L[a, b, _GYX] + L[c, d, _GYX])
-        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * h * (L[a, b, _GYY] + L[c, d, _GYY])
+        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * hy * (L[a, b, _GYX] + L[c, d, _GYX])
+        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * hy * (L[a, b, _GYY] + L[c, d, _GYY])
         gap2 = max(gap2, ex * ex + ey * ey)
-    # Symmetry of the second derivative: dy(dg/dx) against dx(dg/dy), h^2 |D^3 g|.
+    # Symmetry of the second derivative: hx dy(dg/dx) against hy dx(dg/dy), both
+    # hx hy d2g/dxdy, differing by hx hy h |D^3 g| (h^3 |D^3 g| for square cells).
     cross2 = 0.0
     for a, b, c, d in ((j, i, j + 1, i + 1), (j + 1, i + 1, j, i)):
-        ex = (L[c, b, _GXX] - L[a, b, _GXX]) - (L[a, d, _GYX] - L[a, b, _GYX])
-        ey = (L[c, b, _GXY] - L[a, b, _GXY]) - (L[a, d, _GYY] - L[a, b, _GYY])
+        ex = hx * (L[c, b, _GXX] - L[a, b, _GXX]) - hy * (L[a, d, _GYX] - L[a, b, _GYX])
+        ey = hx * (L[c, b, _GXY] - L[a, b, _GXY]) - hy * (L[a, d, _GYY] - L[a, b, _GYY])
         cross2 = max(cross2, ex * ex + ey * ey)
-    return ERROR_SAFETY * (0.125 * math.sqrt(gap2) + 0.125 * h * math.sqrt(cross2))
+    return ERROR_SAFETY * 0.125 * (math.sqrt(gap2) + math.sqrt(cross2))
 
 
 @njit(cache=True, error_model="numpy")
@@ -938,7 +952,7 @@ def _near_affine(sx, sy, tx, ty, scx, scy, tcx, tcy, t_scale):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _lattice_spans(edges, n, r0, r1, h, cols, covered):
+def _lattice_spans(edges, n, r0, r1, hx, hy, cols, covered):
     """Pass 1 of the lattice path: the covered spans of every row, marked covered.
 
     Returns ``(span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1)``: the first
@@ -952,8 +966,8 @@ def _lattice_spans(edges, n, r0, r1, h, cols, covered):
     span_lo = np.empty((nrow, half), dtype=np.int64)
     span_hi = np.empty((nrow, half), dtype=np.int64)
     spans = np.zeros(nrow, dtype=np.int64)
-    k0 = r0 // h
-    k1 = r1 // h
+    k0 = r0 // hy
+    k1 = r1 // hy
     ncell = k1 - k0 + 1
     cell_lo = np.full(ncell, 1 << 40, dtype=np.int64)  # cell columns used per cell row
     cell_hi = np.full(ncell, -(1 << 40), dtype=np.int64)
@@ -971,9 +985,9 @@ def _lattice_spans(edges, n, r0, r1, h, cols, covered):
             # Every pixel of a span is written below (or by _render_face, same spans):
             # marking the span at once is a memset, not a byte store per pixel.
             covered[row, int(c0):int(c1) + 1] = 1
-            kk = row // h - k0
-            cell_lo[kk] = min(cell_lo[kk], int(c0) // h)
-            cell_hi[kk] = max(cell_hi[kk], int(c1) // h)
+            kk = row // hy - k0
+            cell_lo[kk] = min(cell_lo[kk], int(c0) // hx)
+            cell_hi[kk] = max(cell_hi[kk], int(c1) // hx)
         spans[row - r0] = s
     i0 = 1 << 40
     i1 = -(1 << 40)
@@ -986,11 +1000,11 @@ def _lattice_spans(edges, n, r0, r1, h, cols, covered):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _lattice_points(
-    P, Q, n, p, h, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx, scy,
-    t_scale, tcx, tcy,
+    P, Q, n, p, hx, hy, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx,
+    scy, t_scale, tcx, tcy,
 ):
     """Pass 2 of the lattice path: the inverse and its derivatives at the lattice points
-    the cells need, lattice point ``(j, i)`` at ``w = ((i0 + i) h, (k0 + j) h)``.
+    the cells need, lattice point ``(j, i)`` at ``w = ((i0 + i) hx, (k0 + j) hy)``.
 
     Returns ``(L, state, count, iter_sum, iter_max)``: the ``(nj, ni, 6)`` records
     (:data:`_GX` ...), each point's state (:data:`_GOOD` or :data:`_BAD`, :data:`_UNSET`
@@ -1007,24 +1021,24 @@ def _lattice_points(
             if 0 <= kk < ncell and cell_lo[kk] <= cell_hi[kk]:
                 lo = min(lo, cell_lo[kk])
                 hi = max(hi, cell_hi[kk] + 1)
-        wy = float((k0 + j) * h)
+        wy = float((k0 + j) * hy)
         for col_cell in range(lo, hi + 1):
             i = col_cell - i0
-            wx = float(col_cell * h)
+            wx = float(col_cell * hx)
             # Second order from the two previous points of the row (or column), else
             # first order from the previous one, else the reverse map.
             if i > 1 and state[j, i - 1] == _GOOD and state[j, i - 2] == _GOOD:
-                zx = L[j, i - 1, _GX] + h * (1.5 * L[j, i - 1, _GXX] - 0.5 * L[j, i - 2, _GXX])
-                zy = L[j, i - 1, _GY] + h * (1.5 * L[j, i - 1, _GXY] - 0.5 * L[j, i - 2, _GXY])
+                zx = L[j, i - 1, _GX] + hx * (1.5 * L[j, i - 1, _GXX] - 0.5 * L[j, i - 2, _GXX])
+                zy = L[j, i - 1, _GY] + hx * (1.5 * L[j, i - 1, _GXY] - 0.5 * L[j, i - 2, _GXY])
             elif i > 0 and state[j, i - 1] == _GOOD:
-                zx = L[j, i - 1, _GX] + h * L[j, i - 1, _GXX]
-                zy = L[j, i - 1, _GY] + h * L[j, i - 1, _GXY]
+                zx = L[j, i - 1, _GX] + hx * L[j, i - 1, _GXX]
+                zy = L[j, i - 1, _GY] + hx * L[j, i - 1, _GXY]
             elif j > 1 and state[j - 1, i] == _GOOD and state[j - 2, i] == _GOOD:
-                zx = L[j - 1, i, _GX] + h * (1.5 * L[j - 1, i, _GYX] - 0.5 * L[j - 2, i, _GYX])
-                zy = L[j - 1, i, _GY] + h * (1.5 * L[j - 1, i, _GYY] - 0.5 * L[j - 2, i, _GYY])
+                zx = L[j - 1, i, _GX] + hy * (1.5 * L[j - 1, i, _GYX] - 0.5 * L[j - 2, i, _GYX])
+                zy = L[j - 1, i, _GY] + hy * (1.5 * L[j - 1, i, _GYY] - 0.5 * L[j - 2, i, _GYY])
             elif j > 0 and state[j - 1, i] == _GOOD:
-                zx = L[j - 1, i, _GX] + h * L[j - 1, i, _GYX]
-                zy = L[j - 1, i, _GY] + h * L[j - 1, i, _GYY]
+                zx = L[j - 1, i, _GX] + hy * L[j - 1, i, _GYX]
+                zy = L[j - 1, i, _GY] + hy * L[j - 1, i, _GYY]
             else:
                 zx, zy = _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy)
             out = _invert_point(
@@ -1049,15 +1063,15 @@ def _lattice_points(
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _vertex_cells(tx, ty, h, k0, i0, ncell, ni):
+def _vertex_cells(tx, ty, hx, hy, k0, i0, ncell, ni):
     """Cell states, :data:`_NEAR_VERTEX` at the cells holding a vertex of the face (cone
     points of the map: never interpolated), else :data:`_UNSET`."""
     cell = np.zeros((ncell, ni), dtype=np.uint8)
     for j in range(tx.shape[0]):
-        ka = math.floor((ty[j] - VERTEX_MARGIN) / h) - k0
-        kb = math.floor((ty[j] + VERTEX_MARGIN) / h) - k0
-        ia = math.floor((tx[j] - VERTEX_MARGIN) / h) - i0
-        ib = math.floor((tx[j] + VERTEX_MARGIN) / h) - i0
+        ka = math.floor((ty[j] - VERTEX_MARGIN) / hy) - k0
+        kb = math.floor((ty[j] + VERTEX_MARGIN) / hy) - k0
+        ia = math.floor((tx[j] - VERTEX_MARGIN) / hx) - i0
+        ib = math.floor((tx[j] + VERTEX_MARGIN) / hx) - i0
         for kk in range(max(ka, 0), min(kb, ncell - 1) + 1):
             for i in range(max(ia, 0), min(ib, ni - 2) + 1):
                 cell[kk, i] = _NEAR_VERTEX
@@ -1071,32 +1085,33 @@ _NO_JACOBIAN = (0.0,) * 8
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell_interpolant(L, kk, i, h):
+def _cell_interpolant(L, kk, i, hx, hy):
     """Cell ``(kk, i)``'s interpolant as polynomials in the row's fraction ``u`` of the
     cell's height (module notes), for :func:`_interpolant_row`: the 16 coefficients
     ``(ax0, ax1, ax2, ay0, ay1, ay2, bx0, bx1, bx2, by0, by1, by2, cx0, cx1, cy0, cy1)``.
     """
-    inv_h = 1.0 / h
-    hh = 0.5 * h
+    inv_h = 1.0 / hx
+    hh = 0.5 * hx
+    vh = 0.5 * hy
     # Left and right edges: value + u e1 + u^2 e2 (the quadratic correction from the y
     # derivatives); d/dx: d0 + u d1.
     ax0 = L[kk, i, _GX]
     ay0 = L[kk, i, _GY]
-    ax2 = hh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
-    ay2 = hh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
+    ax2 = vh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
+    ay2 = vh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
     ax1 = L[kk + 1, i, _GX] - ax0 - ax2
     ay1 = L[kk + 1, i, _GY] - ay0 - ay2
     rx0 = L[kk, i + 1, _GX]
     ry0 = L[kk, i + 1, _GY]
-    rx2 = hh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
-    ry2 = hh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
+    rx2 = vh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
+    ry2 = vh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
     rx1 = L[kk + 1, i + 1, _GX] - rx0 - rx2
     ry1 = L[kk + 1, i + 1, _GY] - ry0 - ry2
     gx0 = (L[kk, i + 1, _GXX] - L[kk, i, _GXX]) * inv_h
     gy0 = (L[kk, i + 1, _GXY] - L[kk, i, _GXY]) * inv_h
     gx1 = (L[kk + 1, i + 1, _GXX] - L[kk + 1, i, _GXX]) * inv_h - gx0
     gy1 = (L[kk + 1, i + 1, _GXY] - L[kk + 1, i, _GXY]) * inv_h - gy0
-    # Along the row: a + s (b + s c), b = (right - left) / h - h g / 2.
+    # Along the row: a + s (b + s c), b = (right - left) / hx - hx g / 2.
     return (
         ax0, ax1, ax2, ay0, ay1, ay2,
         (rx0 - ax0) * inv_h - hh * gx0, (rx1 - ax1) * inv_h - hh * gx1, (rx2 - ax2) * inv_h,
@@ -1153,7 +1168,7 @@ def _largest_slope2(L, kk, i):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
+def _nearest_corner_start(L, state, kk, i, i0, k0, hx, hy, wx, wy):
     """First-order start from the nearest good corner of cell ``(kk, i)``:
     ``(zx, zy, found)``."""
     near = -1.0
@@ -1161,8 +1176,8 @@ def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
     for cj in (kk, kk + 1):
         for ci in (i, i + 1):
             if state[cj, ci] == _GOOD:
-                ddx = wx - (i0 + ci) * h
-                ddy = wy - (k0 + cj) * h
+                ddx = wx - (i0 + ci) * hx
+                ddy = wy - (k0 + cj) * hy
                 d2 = ddx * ddx + ddy * ddy
                 if near < 0 or d2 < near:
                     near = d2
@@ -1173,8 +1188,8 @@ def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _invert_from_starts(
-    P, Q, n, p, wx, wy, zx, zy, interpolated, previous, L, state, kk, i, i0, k0, h, tol,
-    max_iter, s_scale, scx, scy, t_scale, tcx, tcy,
+    P, Q, n, p, wx, wy, zx, zy, interpolated, previous, L, state, kk, i, i0, k0, hx, hy,
+    tol, max_iter, s_scale, scx, scy, t_scale, tcx, tcy,
 ):
     """A pixel of a cell not interpolated, inverted one by one.
 
@@ -1202,7 +1217,7 @@ def _invert_from_starts(
             qx = prx + (dx if okj else 0.0)
             qy = pry + (dy if okj else 0.0)
         elif attempt == 2:
-            qx, qy, found = _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy)
+            qx, qy, found = _nearest_corner_start(L, state, kk, i, i0, k0, hx, hy, wx, wy)
             if not found:
                 continue
         else:
@@ -1223,7 +1238,7 @@ def _invert_from_starts(
 
 @njit(cache=True, error_model="numpy")
 def _render_face_lattice(
-    sx, sy, tx, ty, family, tol, max_iter, h, budget, source_map, covered, stats
+    sx, sy, tx, ty, family, tol, max_iter, hx, hy, budget, source_map, covered, stats
 ):
     """One face, ``"fast"``: invert on the face's own lattice, fill bilinearly (notes).
 
@@ -1245,37 +1260,38 @@ def _render_face_lattice(
     if r0 > r1:
         return True
     span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1 = _lattice_spans(
-        edges, n, r0, r1, h, cols, covered
+        edges, n, r0, r1, hx, hy, cols, covered
     )
     if i0 > i1:
         return True
     ni = i1 - i0 + 1
     L, state, count, iter_sum, iter_max = _lattice_points(
-        P, Q, n, p, h, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx,
-        scy, t_scale, tcx, tcy,
+        P, Q, n, p, hx, hy, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale,
+        scx, scy, t_scale, tcx, tcy,
     )
     # Pass 3: every covered pixel, interpolated in its cell if the cell's four corners
     # are good and its error bound meets the budget, else inverted on its own. Cell by
     # cell (a convex face has one span per row): the cell's interpolant is computed once,
     # and a good cell's pixels are written by a branch-free loop per row.
-    cell = _vertex_cells(tx, ty, h, k0, i0, ncell, ni)
-    inv_h = 1.0 / h
+    cell = _vertex_cells(tx, ty, hx, hy, k0, i0, ncell, ni)
+    inv_h = 1.0 / hy
+    inv_w = 1.0 / hx
     previous = (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # see _invert_from_starts
     for kk in range(ncell):
         if cell_lo[kk] > cell_hi[kk]:
             continue
-        top = (k0 + kk) * h
+        top = (k0 + kk) * hy
         for col_cell in range(cell_lo[kk], cell_hi[kk] + 1):
             i = col_cell - i0
-            base = col_cell * h
+            base = col_cell * hx
             ok = _UNSET
             coefficients = _NO_INTERPOLANT
             slope2 = 0.0
-            for row in range(max(r0, top), min(r1, top + h - 1) + 1):
+            for row in range(max(r0, top), min(r1, top + hy - 1) + 1):
                 if spans[row - r0] == 0:
                     continue
                 c_lo = max(span_lo[row - r0, 0], base)
-                c_hi = min(span_hi[row - r0, 0], base + h - 1)
+                c_hi = min(span_hi[row - r0, 0], base + hx - 1)
                 if c_lo > c_hi:
                     continue
                 if ok == _UNSET:
@@ -1290,12 +1306,12 @@ def _render_face_lattice(
                         and state[kk + 1, i + 1] == _GOOD
                     ):
                         ok = _BAD
-                    elif ok == _NEAR_VERTEX or _cell_error(L, kk, i, h) > budget:
+                    elif ok == _NEAR_VERTEX or _cell_error(L, kk, i, hx, hy) > budget:
                         ok = _ROUGH
                     else:
                         ok = _GOOD
                     if ok != _BAD:
-                        coefficients = _cell_interpolant(L, kk, i, h)
+                        coefficients = _cell_interpolant(L, kk, i, hx, hy)
                     if ok == _ROUGH:
                         slope2 = _largest_slope2(L, kk, i)
                 ax, ay, bx, by, cx2, cy2 = _interpolant_row(coefficients, (row - top) * inv_h)
@@ -1332,7 +1348,7 @@ def _render_face_lattice(
                             accepted = (ex * ex + ey * ey) * slope2 <= (
                                 ROUGH_BOUND * budget) ** 2
                             if accepted:
-                                t = sl * inv_h
+                                t = sl * inv_w
                                 zx += (jacobian[0] + t * jacobian[4]) * ex + (
                                     jacobian[2] + t * jacobian[6]) * ey
                                 zy += (jacobian[1] + t * jacobian[5]) * ex + (
@@ -1342,8 +1358,8 @@ def _render_face_lattice(
                         zx, zy, res, steps, its, fz_re, fz_im, fzb_re, fzb_im, have = (
                             _invert_from_starts(
                                 P, Q, n, p, wx, wy, zx, zy, ok != _BAD, previous, L, state,
-                                kk, i, i0, k0, h, tol, max_iter, s_scale, scx, scy, t_scale,
-                                tcx, tcy,
+                                kk, i, i0, k0, hx, hy, tol, max_iter, s_scale, scx, scy,
+                                t_scale, tcx, tcy,
                             )
                         )
                         iter_sum += its

@@ -213,9 +213,10 @@ def render(
         Lattice spacing of ``"fast"``, in output pixels, 2..64 (of the compiled
         families only ``mean_value`` uses it). The default 5 measured fastest on a 1 MP
         retarget warp (steps 4 and 6 took 8% and 2% longer) with the same accuracy
-        (largest fast - exact deviation 0.021 px, against 0.027 px at step 4). Faces
-        squeezed so that their inverse stretches more than 1.5x get a smaller step, down
-        to 2 (:func:`retarget._raster._face_step`).
+        (largest fast - exact deviation 0.021 px, against 0.027 px at step 4). A face
+        squeezed along an axis so that its inverse stretches more than 1.5x along it gets
+        a smaller step along that axis, down to 2
+        (:func:`retarget._raster._face_step`).
     tol : float, optional
         Inversion tolerance ``|f(z) - w|`` in output pixels; default
         :data:`FAST_TOLERANCE` for ``"fast"``, :data:`EXACT_TOLERANCE` for ``"exact"``

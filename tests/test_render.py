@@ -476,18 +476,28 @@ def _hexagon(scale_x: float, scale_y: float) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize(
     "scale_x, scale_y, expected",
-    [(1.0, 1.0, 5), (0.75, 1.0, 5), (2.0, 3.0, 5), (0.5, 1.0, 3), (1.0, 0.3, 2),
-     (0.05, 1.0, 2)],
+    [(1.0, 1.0, (5, 5)), (0.75, 1.0, (5, 5)), (2.0, 3.0, (5, 5)), (0.5, 1.0, (3, 5)),
+     (1.0, 0.3, (5, 2)), (0.05, 1.0, (2, 5)), (0.5, 0.25, (3, 2))],
 )
-def test_face_step_shrinks_with_the_squeeze(scale_x, scale_y, expected):
-    # The inverse map's largest stretch is 1 / min(scale); the step keeps 5 up to
-    # STEP_STRETCH = 1.5 and shrinks as 1 / stretch past it, never under 2.
+def test_face_step_shrinks_with_the_squeeze_along_each_axis(scale_x, scale_y, expected):
+    # The inverse map's stretch along x is 1 / scale_x (along y 1 / scale_y); each axis's
+    # step keeps 5 up to STEP_STRETCH = 1.5 and shrinks as 1 / stretch past it, never
+    # under 2.
     source, deformed = _hexagon(scale_x, scale_y)
-    step = _raster._face_step(source.real, source.imag, deformed.real, deformed.imag, 5)
-    assert step == expected
-    # Rotating the face does not change the stretch.
-    turned = (deformed - 30 - 30j) * np.exp(0.7j) + 30 + 30j
-    assert _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5) == step
+    steps = _raster._face_step(source.real, source.imag, deformed.real, deformed.imag, 5)
+    assert steps == expected
+    # A quarter turn swaps the axes.
+    turned = (deformed - 30 - 30j) * 1j + 30 + 30j
+    assert _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5) == (
+        expected[::-1])
+    # At any angle neither step is under the one the largest stretch gives (the stretch
+    # along an axis is at most the largest).
+    largest = 1 / min(scale_x, scale_y)
+    isotropic = 5 if largest <= 1.5 else max(2, int(5 * 1.5 / largest))
+    for angle in np.linspace(0.1, 3.0, 7):
+        turned = (deformed - 30 - 30j) * np.exp(1j * angle) + 30 + 30j
+        steps = _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5)
+        assert min(steps) >= isotropic
 
 
 def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
@@ -501,9 +511,11 @@ def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
     mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - half)
     deformed = result.deformed - half
     targets = deformed[mesh.faces]
-    steps = [_raster._face_step(s.real, s.imag, t.real, t.imag, 5)
-             for s, t in zip(mesh.vertices[mesh.faces], targets, strict=True)]
-    assert min(steps) == 2 and max(steps) == 5
+    steps = np.array([_raster._face_step(s.real, s.imag, t.real, t.imag, 5)
+                      for s, t in zip(mesh.vertices[mesh.faces], targets, strict=True)])
+    # Squeezed along x only: narrow cells, the full height (anisotropic cells).
+    assert steps[:, 0].min() == 2 and steps[:, 1].max() == 5
+    assert (steps[:, 0] < steps[:, 1]).mean() > 0.5
     shape = result.image.shape[:2]
     exact = render(cat, mesh, deformed, shape, accuracy="exact")
     fast = render(cat, mesh, deformed, shape)
