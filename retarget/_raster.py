@@ -9,8 +9,9 @@ for another with a costlier part of the mesh; a pixel belongs to at most one fac
 tie rule, so no two faces of a fold-free mesh write the same pixel, and which thread
 renders a face changes nothing. Faces that may overlap (a fold,
 or a face that intersects itself, with positive signed area) would race for a pixel, so
-:func:`retarget.render.render` gives them to later calls in groups of disjoint bounding
-boxes, and the result is the same in every run.
+:func:`retarget.render.render` gives them to later passes in groups of disjoint bounding
+boxes (a pass starts when the one before has finished), and the result is the same in
+every run.
 
 Rasterising. For pixel row ``y`` (pixel centres ``x = col``, ``y = row``) every edge is
 taken from its lower to its upper endpoint (in y, ties by x), it crosses the row when
@@ -124,7 +125,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -384,17 +384,19 @@ def _triangulated_inverse(P, n, wx, wy):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def render_faces(
-    src_x, src_y, tgt_x, tgt_y, usable, family, tol, max_iter, step, budget, source_map,
+    src_x, src_y, tgt_x, tgt_y, passes, family, tol, max_iter, step, budget, source_map,
     covered, stats, threads,
 ):
-    """Rasterise and invert every usable face (module notes), in parallel over faces.
+    """Rasterise and invert every face of ``passes`` (module notes), in parallel over faces.
 
     Parameters
     ----------
     src_x, src_y, tgt_x, tgt_y : (F, n) float64 arrays
         Source and deformed face vertices.
-    usable : (F,) uint8 array
-        Faces to render (positive signed area).
+    passes : (F,) integer array
+        The pass of each face: 0, not rendered (a fold-over); 1, 2, ...: rendered after
+        every face of a lower pass has been (a pixel two faces claim goes to the later
+        one), the faces of a pass in parallel.
     family : int
         :data:`FAMILY_CODES`.
     tol : float
@@ -413,32 +415,47 @@ def render_faces(
         compiled code that asks for it cannot be cached).
     """
     stats[:] = 0
-    order = np.flatnonzero(usable)
-    chunks = (order.size + CHUNK - 1) // CHUNK
+    # The faces of each pass in mesh order, and each pass's chunks of CHUNK faces.
+    order = np.argsort(passes, kind="mergesort")
+    count = np.bincount(passes)
+    n_pass = count.size - 1
+    start = np.cumsum(count)  # pass p's faces: order[start[p - 1]:start[p]]
+    chunks = (count + CHUNK - 1) // CHUNK
     # Faces cost from a few to hundreds of microseconds, in patches (the squeezed side, a
     # fold): prange's static halves (measured per face, 1 MP, 14 warps) gave one of two
     # threads 1-14% more work than the other, and chunksize does not help under the omp
     # layer (its loop is static too). So each thread takes the next chunk as it finishes
-    # one: 4-9% off the render on 4 of 5 warps, 2 threads.
-    next_chunk = np.zeros(1, dtype=np.int64)
-    for _ in prange(max(1, min(threads, chunks))):
-        while True:
-            k = _fetch_add(next_chunk, 1)
-            if k >= chunks:
-                break
-            for f in order[k * CHUNK:(k + 1) * CHUNK]:
-                done = False
-                if step >= 2 and family == 1:
-                    hx, hy = _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step)
-                    done = _render_face_lattice(
-                        src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter, hx,
-                        hy, budget, source_map, covered, stats[f],
-                    )
-                if not done:
-                    _render_face(
-                        src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
-                        source_map, covered, stats[f],
-                    )
+    # one: 4-9% off the render on 4 of 5 warps, 2 threads. The passes run in one parallel
+    # region: starting one costs about 140 us on this 2-core machine (passive OpenMP
+    # waiting), and the folds of a 1 MP warp made 4-6 passes.
+    taken = np.zeros(count.size, dtype=np.int64)
+    finished = np.zeros(count.size, dtype=np.int64)
+    for _ in prange(max(1, min(threads, order.size))):
+        for p in range(1, n_pass + 1):
+            while True:
+                k = _fetch_add(taken, p, 1)
+                if k >= chunks[p]:
+                    break
+                first = start[p - 1] + k * CHUNK
+                for f in order[first:min(first + CHUNK, start[p])]:
+                    done = False
+                    if step >= 2 and family == 1:
+                        hx, hy = _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step)
+                        done = _render_face_lattice(
+                            src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                            hx, hy, budget, source_map, covered, stats[f],
+                        )
+                    if not done:
+                        _render_face(
+                            src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                            source_map, covered, stats[f],
+                        )
+                _fetch_add(finished, p, 1)
+            # The pass's last chunks, taken by other threads, finish before the next pass
+            # starts. A thread waits only for chunks being rendered, so this cannot
+            # deadlock however numba maps the workers onto threads.
+            while _fetch_add(finished, p, 0) < chunks[p]:
+                pass
 
 
 #: Faces per chunk of :func:`render_faces`' dynamic schedule.
@@ -446,17 +463,20 @@ CHUNK = 4
 
 
 @intrinsic
-def _fetch_add(typingctx, counter, value):
-    """Atomically add ``value`` to ``counter[0]`` (int64 array); returns the old value."""
-    sig = types.int64(counter, value)
+def _fetch_add(typingctx, counter, index, value):
+    """Atomically add ``value`` to ``counter[index]`` (int64 array) and return the value
+    before; sequentially consistent, so that what a thread wrote before an increment is
+    seen by a thread that reads the count after it."""
+    sig = types.int64(counter, index, value)
 
     def codegen(context, builder, signature, args):
         array = context.make_array(signature.args[0])(context, builder, args[0])
+        position = context.cast(builder, args[1], signature.args[1], types.intp)
         pointer = cgutils.get_item_pointer(
-            context, builder, signature.args[0], array, [ir.Constant(ir.IntType(64), 0)]
+            context, builder, signature.args[0], array, [position]
         )
-        delta = context.cast(builder, args[1], signature.args[1], types.int64)
-        return builder.atomic_rmw("add", pointer, delta, "monotonic")
+        delta = context.cast(builder, args[2], signature.args[2], types.int64)
+        return builder.atomic_rmw("add", pointer, delta, "seq_cst")
 
     return sig, codegen
 

@@ -499,24 +499,21 @@ def _render_compiled(
     # Faces that may overlap others are rendered after the rest, in groups of faces whose
     # bounding boxes are disjoint: a pixel two faces claim goes to the later group, the
     # same in every run (within one parallel pass the winner would depend on the
-    # threads' timing).
+    # threads' timing). Pass 0: not rendered; 1: the rest; 2, 3, ...: the groups.
     overlapping = usable & _overlap_suspects(faces, source, targets)
-    passes = [usable & ~overlapping, *_disjoint_groups(targets, overlapping)]
+    passes = np.where(usable & ~overlapping, 1, 0)
+    for group, chosen in enumerate(_disjoint_groups(targets, overlapping), start=2):
+        passes[chosen] = group
     arrays = (np.ascontiguousarray(source.real), np.ascontiguousarray(source.imag),
               np.ascontiguousarray(targets.real), np.ascontiguousarray(targets.imag))
     previous = numba.get_num_threads()
     workers = max(1, min(threads, numba.config.NUMBA_NUM_THREADS))
     numba.set_num_threads(workers)
     try:
-        for rendered in passes:
-            if not rendered.any():
-                continue
-            pass_stats = np.zeros_like(stats)
-            _raster.render_faces(
-                *arrays, rendered.astype(np.uint8), _raster.FAMILY_CODES[coordinates], tol,
-                max_iter, step, REFINE_TOLERANCE, source_map, covered, pass_stats, workers,
-            )
-            stats[rendered] = pass_stats[rendered]
+        _raster.render_faces(
+            *arrays, passes, _raster.FAMILY_CODES[coordinates], tol, max_iter, step,
+            REFINE_TOLERANCE, source_map, covered, stats, workers,
+        )
     finally:
         numba.set_num_threads(previous)
     inside = covered.view(bool)

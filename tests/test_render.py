@@ -590,7 +590,7 @@ def _take_tickets(count, workers, counter):
     taken = np.zeros(count, dtype=np.int64)
     for _ in numba.prange(workers):
         while True:
-            k = _raster._fetch_add(counter, 1)
+            k = _raster._fetch_add(counter, 1, 1)
             if k >= count:
                 break
             taken[k] += 1
@@ -599,10 +599,41 @@ def _take_tickets(count, workers, counter):
 
 def test_the_schedule_hands_out_every_chunk_once():
     for workers in (1, 2, 5):
-        counter = np.zeros(1, dtype=np.int64)
+        counter = np.zeros(3, dtype=np.int64)
         taken = _take_tickets(20000, workers, counter)
         assert (taken == 1).all()
-        assert counter[0] == 20000 + workers  # each worker's last, empty-handed, draw
+        # Each worker's last, empty-handed, draw; the other counters untouched.
+        np.testing.assert_array_equal(counter, [0, 20000 + workers, 0])
+
+
+def test_one_call_renders_the_passes_in_order():
+    # The overlapping warp's passes (the rest, then groups of faces that may overlap) in
+    # one kernel call give what one call per pass, in order, gives.
+    _, mesh, deformed, shape = _overlapping_warp()
+    faces = np.asarray(mesh.faces)
+    targets = deformed[faces]
+    arrays = [np.ascontiguousarray(a) for a in (mesh.vertices[faces].real,
+              mesh.vertices[faces].imag, targets.real, targets.imag)]
+    from retarget.render import _disjoint_groups, _overlap_suspects
+
+    usable = signed_area(targets) > 0
+    overlapping = usable & _overlap_suspects(faces, mesh.vertices[faces], targets)
+    passes = np.where(usable & ~overlapping, 1, 0)
+    for group, chosen in enumerate(_disjoint_groups(targets, overlapping), start=2):
+        passes[chosen] = group
+    assert passes.max() >= 3
+    one = [np.zeros((*shape, 2), np.float32), np.zeros(shape, np.uint8),
+           np.zeros((faces.shape[0], 4), np.int64)]
+    _raster.render_faces(*arrays, passes, 1, 1e-3, 50, 5, REFINE_TOLERANCE, *one, 2)
+    each = [np.zeros((*shape, 2), np.float32), np.zeros(shape, np.uint8),
+            np.zeros((faces.shape[0], 4), np.int64)]
+    for p in range(1, passes.max() + 1):
+        stats = np.zeros_like(each[2])
+        _raster.render_faces(*arrays, (passes == p).astype(np.uint8), 1, 1e-3, 50, 5,
+                             REFINE_TOLERANCE, each[0], each[1], stats, 2)
+        each[2][passes == p] = stats[passes == p]
+    for a, b in zip(one, each, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_the_kernel_renders_each_usable_face_once_whatever_the_schedule(pipeline_solve):
