@@ -125,10 +125,14 @@ EXTRAPOLATION_STEPS = 2.0
 #: centre by more than this (numpy engine, output pixels), or when its error estimate
 #: exceeds it (compiled engine, source pixels).
 REFINE_TOLERANCE = 0.01
-#: Uncovered pixels are filled tile by tile, in windows of the tile padded by its size
-#: (:func:`_nearest_covered`), when they fall in at most HOLE_WINDOWS tiles.
+#: Uncovered pixels whose nearest covered pixel is at most this far are filled by a search
+#: of the offsets in order of distance (:func:`_nearest_covered`); the others tile by
+#: tile, in windows of the tile padded by its size, when they fall in at most HOLE_WINDOWS
+#: tiles.
+HOLE_RADIUS = 4
 HOLE_TILE = 32
 HOLE_WINDOWS = 64
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -896,18 +900,61 @@ def _extrapolate(
 def _nearest_covered(covered: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Flat indices of the pixels not ``covered`` and of the nearest covered pixel of each.
 
-    A warp leaves a few holes, where overlapping cells leave a gap: a Euclidean distance
-    transform of the whole 1 MP map took 25 ms for 2 holes (half the render at
-    16:9 -> 1:1). The holes of each tile of :data:`HOLE_TILE` pixels are done in a window
-    of the tile padded by as much; the answer is exact when every hole's nearest covered
-    pixel is within the padding (anything outside the window is farther), which is
-    checked. Otherwise, or with holes in more than :data:`HOLE_WINDOWS` tiles, the whole
-    map is transformed.
+    A warp leaves a few holes, where overlapping cells leave a gap, mostly a pixel or two
+    wide. Each hole first looks at the offsets within :data:`HOLE_RADIUS`, ring by ring
+    (one squared length at a time, all holes at once): the first ring with a covered
+    pixel holds a nearest one, since every shorter offset was looked at (2 holes: 0.03 ms,
+    where the windows below took 0.5-1.5 ms on a 1 MP map). The holes left (none found
+    that near) go to distance transforms: a transform of the whole map took 25 ms for 2
+    holes (half the render at 16:9 -> 1:1), so the holes of each tile of
+    :data:`HOLE_TILE` pixels are done in a window of the tile padded by as much; the answer
+    is exact when every hole's nearest covered pixel is within the padding (anything
+    outside the window is farther), which is checked. Otherwise, or with holes in more
+    than :data:`HOLE_WINDOWS` tiles, the whole map is transformed.
     """
     rows, cols = covered.shape
-    holes = np.flatnonzero(covered.ravel() == 0)
+    holes = np.flatnonzero(~covered.ravel())
     if holes.size in (0, covered.size):
         return holes, holes  # nothing to fill, or nothing to fill from: left as it is
+    nearest = np.empty_like(holes)
+    hole_r, hole_c = np.divmod(holes, cols)
+    left = np.arange(holes.size)  # holes not placed yet
+    for dy, dx in _HOLE_RINGS:
+        r = hole_r[left, None] + dy
+        c = hole_c[left, None] + dx
+        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        hit = np.zeros(r.shape, dtype=bool)
+        hit[inside] = covered[r[inside], c[inside]]
+        found = hit.any(axis=1)
+        first = hit[found].argmax(axis=1)
+        nearest[left[found]] = r[found, first] * cols + c[found, first]
+        left = left[~found]
+        if left.size == 0:
+            return holes, nearest
+    nearest[left] = _nearest_by_transform(covered, holes[left])
+    return holes, nearest
+
+
+def _offset_rings(radius: int) -> list[tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """The offsets ``(dy, dx)`` with ``0 < dy^2 + dx^2 <= radius^2`` as ``(dy, dx)``
+    arrays, one per squared length, nearest first."""
+    span = range(-radius, radius + 1)
+    offsets = sorted((dy * dy + dx * dx, dy, dx) for dy in span for dx in span
+                     if 0 < dy * dy + dx * dx <= radius * radius)
+    rings = [list(ring) for _, ring in itertools.groupby(offsets, key=lambda o: o[0])]
+    return [(np.array([o[1] for o in ring]), np.array([o[2] for o in ring]))
+            for ring in rings]
+
+
+_HOLE_RINGS = _offset_rings(HOLE_RADIUS)
+
+
+def _nearest_by_transform(
+    covered: NDArray[np.bool_], holes: NDArray[np.intp]
+) -> NDArray[np.intp]:
+    """The nearest covered pixel of each of ``holes`` (flat indices), by distance
+    transforms of windows or of the whole map (:func:`_nearest_covered`)."""
+    rows, cols = covered.shape
     tile_cols = -(-cols // HOLE_TILE)
     tiles, tile_of_hole = np.unique(
         (holes // cols // HOLE_TILE) * tile_cols + holes % cols // HOLE_TILE,
@@ -930,9 +977,9 @@ def _nearest_covered(covered: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDAr
             nearest[mine] = ((near_r[local_r, local_c] + r0) * cols
                              + near_c[local_r, local_c] + c0)
         else:
-            return holes, nearest
+            return nearest
     _, (near_r, near_c) = ndi.distance_transform_edt(~covered, return_indices=True)
-    return holes, (near_r.ravel() * cols + near_c.ravel())[holes]
+    return (near_r.ravel() * cols + near_c.ravel())[holes]
 
 
 def _fill_nearest(values: NDArray[np.complex128], covered: NDArray[np.bool_]) -> None:

@@ -22,6 +22,7 @@ from retarget.mesh import regular_mesh
 from retarget.pipeline import retarget
 from retarget.render import (
     COMPILED_FAMILIES,
+    HOLE_RADIUS,
     HOLE_TILE,
     HOLE_WINDOWS,
     REFINE_TOLERANCE,
@@ -364,11 +365,13 @@ def test_uncovered_pixels_filled_and_counted(cat, mesh):
     assert counts[0] == counts[1]  # both count by the same pixel-centre test
 
 
-@pytest.mark.parametrize("case", ["specks", "one large hole", "many tiles", "no hole"])
+@pytest.mark.parametrize(
+    "case", ["specks", "one large hole", "many tiles", "near and far", "no hole"])
 def test_nearest_covered_is_at_the_distance_transform_distance(case):
-    # The windowed search gives, for every hole, a covered pixel exactly as near as the
-    # whole map's Euclidean distance transform says the nearest is, in each of its paths:
-    # windows, a hole larger than a window's padding, and more tiles than windows.
+    # The search gives, for every hole, a covered pixel exactly as near as the whole map's
+    # Euclidean distance transform says the nearest is, in each of its paths: the rings
+    # of offsets (specks, many tiles), windows, a hole larger than a window's padding,
+    # more tiles than windows, and holes of both kinds at once.
     from scipy import ndimage
 
     rng = np.random.default_rng(len(case))
@@ -382,6 +385,10 @@ def test_nearest_covered_is_at_the_distance_transform_distance(case):
         covered[40 : 40 + 3 * HOLE_TILE, 50 : 50 + 3 * HOLE_TILE] = False
     elif case == "many tiles":
         covered.ravel()[rng.choice(rows * cols, 4 * HOLE_WINDOWS, replace=False)] = False
+    elif case == "near and far":
+        covered[3, :] = False  # a sliver the rings place
+        covered[60:60 + 2 * HOLE_RADIUS + 3, 70:90] = False  # a centre past HOLE_RADIUS
+        covered[150:153, 200:260] = False
     holes, nearest = _nearest_covered(covered)
     np.testing.assert_array_equal(holes, np.flatnonzero(~covered))
     assert covered.ravel()[nearest].all()
