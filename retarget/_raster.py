@@ -414,22 +414,15 @@ def render_faces(
         numba's thread count for the call (:func:`numba.get_num_threads` in the caller;
         compiled code that asks for it cannot be cached).
     """
-    stats[:] = 0
-    # The faces of each pass in mesh order, and each pass's chunks of CHUNK faces.
-    order = np.argsort(passes, kind="mergesort")
-    count = np.bincount(passes)
-    n_pass = count.size - 1
-    start = np.cumsum(count)  # pass p's faces: order[start[p - 1]:start[p]]
-    chunks = (count + CHUNK - 1) // CHUNK
+    order, start, chunks, taken, finished = _schedule(passes, stats)
+    n_pass = chunks.size - 1
     # Faces cost from a few to hundreds of microseconds, in patches (the squeezed side, a
     # fold): prange's static halves (measured per face, 1 MP, 14 warps) gave one of two
     # threads 1-14% more work than the other, and chunksize does not help under the omp
     # layer (its loop is static too). So each thread takes the next chunk as it finishes
     # one: 4-9% off the render on 4 of 5 warps, 2 threads. The passes run in one parallel
-    # region: starting one costs about 140 us on this 2-core machine (passive OpenMP
+    # region: starting one cost up to 140 us on this 2-core machine (passive OpenMP
     # waiting), and the folds of a 1 MP warp made 4-6 passes.
-    taken = np.zeros(count.size, dtype=np.int64)
-    finished = np.zeros(count.size, dtype=np.int64)
     for _ in prange(max(1, min(threads, order.size))):
         for p in range(1, n_pass + 1):
             while True:
@@ -460,6 +453,27 @@ def render_faces(
 
 #: Faces per chunk of :func:`render_faces`' dynamic schedule.
 CHUNK = 4
+
+
+@njit(cache=True, error_model="numpy")
+def _schedule(passes, stats):
+    """The schedule of :func:`render_faces`, and its ``stats`` zeroed.
+
+    Returns ``(order, start, chunks, taken, finished)``: the faces of each pass in mesh
+    order (pass ``p``'s are ``order[start[p - 1]:start[p]]``), each pass's number of
+    chunks of :data:`CHUNK` faces, and the chunk counters (taken, finished) per pass. Not
+    in the parallel function: numba runs each array expression there as a parallel region
+    of its own (three more per call), and starting one cost 25-140 us on this 2-core
+    machine (passive OpenMP waiting; the less, the busier the cores).
+    """
+    stats[:] = 0
+    order = np.argsort(passes, kind="mergesort")
+    count = np.bincount(passes)
+    start = np.cumsum(count)
+    chunks = (count + CHUNK - 1) // CHUNK
+    taken = np.zeros(count.size, dtype=np.int64)
+    finished = np.zeros(count.size, dtype=np.int64)
+    return order, start, chunks, taken, finished
 
 
 @intrinsic
