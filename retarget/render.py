@@ -134,7 +134,6 @@ HOLE_TILE = 32
 HOLE_WINDOWS = 64
 
 
-
 @dataclass(frozen=True, eq=False)
 class RenderResult:
     """Output of :func:`render`.
@@ -903,8 +902,8 @@ def _nearest_covered(covered: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDAr
     A warp leaves a few holes, where overlapping cells leave a gap, mostly a pixel or two
     wide. Each hole first looks at the offsets within :data:`HOLE_RADIUS`, ring by ring
     (one squared length at a time, all holes at once): the first ring with a covered
-    pixel holds a nearest one, since every shorter offset was looked at (2 holes: 0.03 ms,
-    where the windows below took 0.5-1.5 ms on a 1 MP map). The holes left (none found
+    pixel holds a nearest one, since every shorter offset was looked at (2 holes on a 1 MP
+    map: 0.12 ms in all, where the windows below took 1.0-1.5 ms). The holes left (none found
     that near) go to distance transforms: a transform of the whole map took 25 ms for 2
     holes (half the render at 16:9 -> 1:1), so the holes of each tile of
     :data:`HOLE_TILE` pixels are done in a window of the tile padded by as much; the answer
