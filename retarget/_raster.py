@@ -3,11 +3,15 @@
 One kernel, :func:`render_faces`, rasterises every usable deformed face over its bounding
 box clipped to the output and inverts the face's barycentric map at each covered pixel
 centre, writing the source position into a ``(rows, cols, 2)`` float32 map. It runs in
-parallel over faces (``prange``); a pixel belongs to at most one face by the tie rule, so
-no two faces of a fold-free mesh write the same pixel. Faces that may overlap (a fold,
+parallel over faces, each thread taking the next :data:`CHUNK` faces in mesh order from
+one atomic counter (:func:`_fetch_add`) as it finishes the last, so that no thread waits
+for another with a costlier part of the mesh; a pixel belongs to at most one face by the
+tie rule, so no two faces of a fold-free mesh write the same pixel, and which thread
+renders a face changes nothing. Faces that may overlap (a fold,
 or a face that intersects itself, with positive signed area) would race for a pixel, so
-:func:`retarget.render.render` gives them to later calls in groups of disjoint bounding
-boxes, and the result is the same in every run.
+:func:`retarget.render.render` gives them to later passes in groups of disjoint bounding
+boxes (a pass starts when the one before has finished), and the result is the same in
+every run.
 
 Rasterising. For pixel row ``y`` (pixel centres ``x = col``, ``y = row``) every edge is
 taken from its lower to its upper endpoint (in y, ties by x), it crosses the row when
@@ -35,8 +39,14 @@ pixel of a span on, the start is the quadratic extrapolation ``3 z_1 - 3 z_2 + z
 the previous three pixels' solutions, each corrected by the last inverse Jacobian applied
 to its residual (so the history is much better than ``tol``), and this confident start
 is checked with the values alone (no derivatives, ~40% of a full evaluation): most pixels
-cost one such evaluation. Otherwise (the start misses ``tol``, or the first three pixels
-of a span) the Jacobian is evaluated and Newton proceeds; the second and third pixels
+cost one such evaluation. A confident start that misses ``tol`` by at most
+:data:`CHORD_RESIDUAL` times first takes one step with the carried Jacobian (the chord
+method), its end checked with the values alone: on the faces ``"fast"`` renders pixel by
+pixel (distorted ones, where 70% of the starts missed ``tol = 1e-3``) that cost two
+evaluations without derivatives instead of two with, and took 6-26% off that path's
+time (1 MP, three warps; ``"exact"``'s ``tol`` is mostly missed by more: 0-10%).
+Otherwise (the start misses ``tol`` by more, the chord step missed, or the first three
+pixels of a span) the Jacobian is evaluated and Newton proceeds; the second and third pixels
 start from the previous one plus the inverse Jacobian's column ``dz/dx``, the first pixel
 of a row from the first pixel of the previous row (first order), the face's first pixel
 from the reverse map (the mean value map of the deformed face onto the source face) or,
@@ -51,12 +61,15 @@ by, on which lattice points were seen to converge, so they stay per pixel). Face
 that are not convex or are far from an affine image of their source face
 (:data:`AFFINE_DEVIATION`; their maps can be far from injective, Newton's answer then
 depends on the start) take the per-pixel path. Otherwise, per face, on a lattice of
-step ``h``, the given step shrunk where the face is squeezed (:func:`_face_step`; at
-16:9 -> 1:1 and 4:3 -> 9:16 the full step left a third of the faces over the budget,
-inverted pixel by pixel, and the render took 1.3-1.5x its 4:3 -> 1:1 time): (1) the
-spans of every row, as above (a convex face has at most one per row), marked covered at once; (2)
-the inverse ``g`` and its exact derivatives ``dg/dx``,
-``dg/dy`` (from the Jacobian) at the points ``(i h, j h)`` of the global lattice that
+steps ``hx`` (columns) and ``hy`` (rows), the given step shrunk along each axis where
+the face is squeezed along it (:func:`_face_step`; at 16:9 -> 1:1 and 4:3 -> 9:16 the
+full step left a third of the faces over the budget, inverted pixel by pixel, and the
+render took 1.3-1.5x its 4:3 -> 1:1 time; shrinking both axes by the largest stretch,
+as before, took 8-11% more kernel time there and at 1:1 -> 16:9 than each axis by its
+own, with 1.1-1.2x the lattice points and a slightly higher 99.9% deviation): (1) the
+spans of every row, as above (a convex face has at most one per row), marked covered at
+once; (2) the inverse ``g`` and its exact derivatives ``dg/dx``,
+``dg/dy`` (from the Jacobian) at the points ``(i hx, j hy)`` of the global lattice that
 are corners of a cell holding a covered pixel of the face; the face's own map is used
 (extended past the face where a corner lies outside it), so no interpolation crosses an
 edge, where the inverse has kinks; starts are second order from the previous two lattice
@@ -64,7 +77,7 @@ points of the row (or column); (3) cell by cell, every covered pixel from its ce
 interpolant (computed once per cell, as polynomials in the row's fraction of the cell;
 a good cell's pixels are written by a branch-free loop per row):
 bilinear in the corner values plus the quadratic correction
-``- (s (h - s) g_xx + t (h - t) g_yy) / 2`` with ``g_xx``, ``g_yy`` from the corner
+``- (s (hx - s) g_xx + t (hy - t) g_yy) / 2`` with ``g_xx``, ``g_yy`` from the corner
 derivatives (linear in the other coordinate), exact for quadratic maps and continuous
 across the face's cells. A cell is interpolated only if its four corners converged and
 its a-posteriori error estimate (:func:`_cell_error`: the values against the
@@ -73,10 +86,16 @@ differences) is at most ``budget``, and it holds no vertex of the face (the map'
 points); the other cells' pixels are inverted one by one from the interpolant (or the
 previous pixel, the nearest good corner, the reverse map, in turn while Newton fails).
 In a cell whose corners converged but whose estimate missed (or that holds a vertex), a
-pixel first tries the interpolant with the values alone: it is taken if the forward
-residual times the largest inverse derivative at the cell's corners (a first-order bound
-on the source error) is within ``budget``; at 1 MP this spares about 85% of those
-inversions and 10-15% of the kernel's time.
+pixel first tries the interpolant with the values alone: if the forward residual ``e``
+times the largest inverse derivative at the cell's corners (a first-order bound on the
+source error) is within :data:`ROUGH_BOUND` budgets, it takes the interpolant plus the
+corners' inverse derivative, interpolated to the pixel, applied to ``e`` (one chord step,
+no evaluation), which leaves a second-order error. Against ``"exact"`` on 13 retarget
+warps at 1 MP those pixels came within 0.0087 px (99.9% within 0.0011 px), where the
+uncorrected interpolant taken within one budget came within 0.011 px (99.9% 0.0087 px):
+they were most of the render's 0.1% worst pixels, and the step halved its 99.9th
+percentile deviation. At 1 MP the check spares 92% of those inversions (85% within one
+budget).
 If one of them still fails, the face is redone pixel by pixel. In this mode a Newton
 step shorter than :data:`TRUST` source pixels is taken without evaluating its end.
 
@@ -106,7 +125,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 #: Step halvings tried before a pixel is given up.
 MAX_BACKTRACKS = 12
@@ -131,6 +152,11 @@ AFFINE_DEVIATION = 0.25
 #: lattice keeps the full step (:func:`_face_step`).
 STEP_STRETCH = 1.5
 
+#: A rough cell's pixel takes its interpolant, corrected by one step with the corners'
+#: inverse derivative, if the uncorrected value's first-order error bound is within this
+#: many budgets (:func:`_render_face_lattice`).
+ROUGH_BOUND = 2.0
+
 #: Newton steps shorter than this (source pixels) are taken unverified by ``"fast"``. On
 #: the faces the lattice takes (convex, near affine) the source error after such a step
 #: measured at most 9e-5 px on a 1 MP retarget warp (8,160 random starts), against the
@@ -140,6 +166,9 @@ TRUST = 0.1
 
 #: Pixels of a span before the history predictor (quadratic extrapolation) takes over.
 HISTORY = 3
+#: A history prediction that misses ``tol`` by at most this factor is corrected by one
+#: step with the carried Jacobian, checked with values only, before Newton proper.
+CHORD_RESIDUAL = 30.0
 
 # Rows of the packed per-face array ``P`` (one array argument keeps calls cheap: numba
 # reference-counts every array passed to a function).
@@ -355,17 +384,19 @@ def _triangulated_inverse(P, n, wx, wy):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def render_faces(
-    src_x, src_y, tgt_x, tgt_y, usable, family, tol, max_iter, step, budget, source_map,
-    covered, stats,
+    src_x, src_y, tgt_x, tgt_y, passes, family, tol, max_iter, step, budget, source_map,
+    covered, stats, threads,
 ):
-    """Rasterise and invert every usable face (module notes), in parallel over faces.
+    """Rasterise and invert every face of ``passes`` (module notes), in parallel over faces.
 
     Parameters
     ----------
     src_x, src_y, tgt_x, tgt_y : (F, n) float64 arrays
         Source and deformed face vertices.
-    usable : (F,) uint8 array
-        Faces to render (positive signed area).
+    passes : (F,) integer array
+        The pass of each face: 0, not rendered (a fold-over); 1, 2, ...: rendered after
+        every face of a lower pass has been (a pixel two faces claim goes to the later
+        one), the faces of a pass in parallel.
     family : int
         :data:`FAMILY_CODES`.
     tol : float
@@ -379,34 +410,104 @@ def render_faces(
     source_map : (rows, cols, 2) float32 array, written at covered pixels
     covered : (rows, cols) uint8 array, set to 1 at covered pixels
     stats : (F, 4) int64 array, written: pixels, iteration sum, iteration max, not converged
+    threads : int
+        numba's thread count for the call (:func:`numba.get_num_threads` in the caller;
+        compiled code that asks for it cannot be cached).
     """
-    for f in prange(src_x.shape[0]):
-        stats[f, 0] = 0
-        stats[f, 1] = 0
-        stats[f, 2] = 0
-        stats[f, 3] = 0
-        done = False
-        if usable[f] != 0 and step >= 2 and family == 1:
-            done = _render_face_lattice(
-                src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
-                _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step), budget,
-                source_map, covered, stats[f],
-            )
-        if usable[f] != 0 and not done:
-            _render_face(
-                src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter, source_map,
-                covered, stats[f],
-            )
+    order, start, chunks, taken, finished = _schedule(passes, stats)
+    n_pass = chunks.size - 1
+    # Faces cost from a few to hundreds of microseconds, in patches (the squeezed side, a
+    # fold): prange's static halves (measured per face, 1 MP, 14 warps) gave one of two
+    # threads 1-14% more work than the other, and chunksize does not help under the omp
+    # layer (its loop is static too). So each thread takes the next chunk as it finishes
+    # one: 4-9% off the render on 4 of 5 warps, 2 threads. The passes run in one parallel
+    # region: starting one cost up to 140 us on this 2-core machine (passive OpenMP
+    # waiting), and the folds of a 1 MP warp made 4-6 passes.
+    for _ in prange(max(1, min(threads, order.size))):
+        for p in range(1, n_pass + 1):
+            while True:
+                k = _fetch_add(taken, p, 1)
+                if k >= chunks[p]:
+                    break
+                first = start[p - 1] + k * CHUNK
+                for f in order[first:min(first + CHUNK, start[p])]:
+                    done = False
+                    if step >= 2 and family == 1:
+                        hx, hy = _face_step(src_x[f], src_y[f], tgt_x[f], tgt_y[f], step)
+                        done = _render_face_lattice(
+                            src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                            hx, hy, budget, source_map, covered, stats[f],
+                        )
+                    if not done:
+                        _render_face(
+                            src_x[f], src_y[f], tgt_x[f], tgt_y[f], family, tol, max_iter,
+                            source_map, covered, stats[f],
+                        )
+                _fetch_add(finished, p, 1)
+            # The pass's last chunks, taken by other threads, finish before the next pass
+            # starts. A thread waits only for chunks being rendered, so this cannot
+            # deadlock however numba maps the workers onto threads.
+            while _fetch_add(finished, p, 0) < chunks[p]:
+                pass
+
+
+#: Faces per chunk of :func:`render_faces`' dynamic schedule.
+CHUNK = 4
+
+
+@njit(cache=True, error_model="numpy")
+def _schedule(passes, stats):
+    """The schedule of :func:`render_faces`, and its ``stats`` zeroed.
+
+    Returns ``(order, start, chunks, taken, finished)``: the faces of each pass in mesh
+    order (pass ``p``'s are ``order[start[p - 1]:start[p]]``), each pass's number of
+    chunks of :data:`CHUNK` faces, and the chunk counters (taken, finished) per pass. Not
+    in the parallel function: numba runs each array expression there as a parallel region
+    of its own (three more per call), and starting one cost 25-140 us on this 2-core
+    machine (passive OpenMP waiting; the less, the busier the cores).
+    """
+    stats[:] = 0
+    order = np.argsort(passes, kind="mergesort")
+    count = np.bincount(passes)
+    start = np.cumsum(count)
+    chunks = (count + CHUNK - 1) // CHUNK
+    taken = np.zeros(count.size, dtype=np.int64)
+    finished = np.zeros(count.size, dtype=np.int64)
+    return order, start, chunks, taken, finished
+
+
+@intrinsic
+def _fetch_add(typingctx, counter, index, value):
+    """Atomically add ``value`` to ``counter[index]`` (int64 array) and return the value
+    before; sequentially consistent, so that what a thread wrote before an increment is
+    seen by a thread that reads the count after it."""
+    sig = types.int64(counter, index, value)
+
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        position = context.cast(builder, args[1], signature.args[1], types.intp)
+        pointer = cgutils.get_item_pointer(
+            context, builder, signature.args[0], array, [position]
+        )
+        delta = context.cast(builder, args[2], signature.args[2], types.int64)
+        return builder.atomic_rmw("add", pointer, delta, "seq_cst")
+
+    return sig, codegen
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _face_step(sx, sy, tx, ty, step):
-    """The lattice step of one face: ``step`` shrunk where the face is squeezed.
+    """The lattice steps ``(hx, hy)`` of one face: ``step`` shrunk along each axis where
+    the face is squeezed along it.
 
-    The bilinear error of a cell grows as ``(h s)^3`` with ``s`` the largest stretch of
-    the inverse map (source pixels per output pixel); past :data:`STEP_STRETCH` the step
-    shrinks as ``1 / s`` so that the cells keep meeting the budget instead of being
-    inverted pixel by pixel. ``s`` is that of the least-squares affine fit of the face.
+    The interpolation error of a cell grows as ``(hx s_x)^3`` along x (and with the mixed
+    powers of ``hx s_x`` and ``hy s_y``), ``s_x = |dg/dx|`` the stretch of the inverse map
+    along x (source pixels per output pixel), likewise along y; past
+    :data:`STEP_STRETCH` an axis's step shrinks as ``1 / s`` so that the cells keep
+    meeting the budget instead of being inverted pixel by pixel. Per axis, not by the
+    largest stretch: a retarget squeezes mostly along one axis, and a 4:3 -> 9:16 warp
+    (``s_x`` about 2.4) kept 3 x 3 cells where 3 x 5 meet the budget as well. ``s_x``,
+    ``s_y`` are those of the least-squares affine fit of the face.
     """
     n = sx.shape[0]
     scx = scy = tcx = tcy = 0.0
@@ -431,18 +532,23 @@ def _face_step(sx, sy, tx, ty, step):
         qy += v * (ty[j] - tcy)
     det = a * c - b * b
     if not det > 0:
-        return step
+        return step, step
+    # The fit t - tc = (u, v) C; its inverse's rows are dg/dx and dg/dy.
     c11 = (c * px - b * qx) / det
     c12 = (c * py - b * qy) / det
     c21 = (a * qx - b * px) / det
     c22 = (a * qy - b * py) / det
-    frob = c11 * c11 + c12 * c12 + c21 * c21 + c22 * c22
     jac = abs(c11 * c22 - c12 * c21)
-    smallest2 = 0.5 * (frob - math.sqrt(max(frob * frob - 4.0 * jac * jac, 0.0)))
-    if not smallest2 > 0:
-        return 2
-    stretch = 1.0 / math.sqrt(smallest2)
-    if stretch <= STEP_STRETCH:
+    if not jac > 0:
+        return 2, 2
+    return (_axis_step(step, math.hypot(c22, c12) / jac),
+            _axis_step(step, math.hypot(c21, c11) / jac))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _axis_step(step, stretch):
+    """``step`` shrunk as ``1 / stretch`` past :data:`STEP_STRETCH`, at least 2."""
+    if not stretch > STEP_STRETCH:
         return step
     return max(2, min(step, int(step * STEP_STRETCH / stretch)))
 
@@ -599,6 +705,7 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                     backtracks = 0
                     dx = dy = 0.0
                     acc_ex = acc_ey = 0.0
+                    chord = False  # evaluating the end of a chord step (values only)
                     while True:
                         out = _three_point_core(P, n, p, qx, qy, full)
                         if out[6] < NEAR_EDGE * s_scale:
@@ -615,8 +722,34 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                                 qx, qy = scx, scy
                                 continue
                             if r > tol and not full:
+                                if r <= CHORD_RESIDUAL * tol:
+                                    # Close: one step with the carried Jacobian (the
+                                    # chord method), its end checked with values only.
+                                    dx, dy, ok = _inverse_step(
+                                        fz_re, fz_im, fzb_re, fzb_im, ex, ey
+                                    )
+                                    if ok:
+                                        zx, zy, res = qx, qy, r
+                                        acc_ex, acc_ey = ex, ey
+                                        qx = zx + dx
+                                        qy = zy + dy
+                                        trial = chord = True
+                                        continue
                                 full = True  # the same point again, with the Jacobian
                                 continue
+                        elif chord:
+                            chord = False
+                            if r < res:
+                                steps += 1
+                                zx, zy, res = qx, qy, r
+                                acc_ex, acc_ey = ex, ey
+                                if res <= tol or steps >= max_iter:
+                                    break
+                            # Missed: Newton from the better point, with its Jacobian.
+                            trial = False
+                            full = True
+                            qx, qy = zx, zy
+                            continue
                         elif not r < res:  # also for NaN
                             backtracks += 1
                             if backtracks >= MAX_BACKTRACKS:
@@ -786,27 +919,28 @@ def _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell_error(L, j, i, h):
+def _cell_error(L, j, i, hx, hy):
     """A-posteriori bound on the interpolation error in lattice cell ``(j, i)`` (notes)."""
     # Values against derivatives along the four edges: |dz - h (g_a + g_b) / 2| is
     # h^3 |D^3 g| / 12 for a smooth map, large across a kink or a change of branch.
     # Squared norms, one square root each at the end (hypot is several times slower).
     gap2 = 0.0
     for a, b, c, d in ((j, i, j, i + 1), (j + 1, i, j + 1, i + 1)):
-        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * h * (L[a, b, _GXX] + L[c, d, _GXX])
-        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * h * (L[a, b, _GXY] + L[c, d, _GXY])
+        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * hx * (L[a, b, _GXX] + L[c, d, _GXX])
+        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * hx * (L[a, b, _GXY] + L[c, d, _GXY])
         gap2 = max(gap2, ex * ex + ey * ey)
     for a, b, c, d in ((j, i, j + 1, i), (j, i + 1, j + 1, i + 1)):
-        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * h * (L[a, b, _GYX] + L[c, d, _GYX])
-        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * h * (L[a, b, _GYY] + L[c, d, _GYY])
+        ex = L[c, d, _GX] - L[a, b, _GX] - 0.5 * hy * (L[a, b, _GYX] + L[c, d, _GYX])
+        ey = L[c, d, _GY] - L[a, b, _GY] - 0.5 * hy * (L[a, b, _GYY] + L[c, d, _GYY])
         gap2 = max(gap2, ex * ex + ey * ey)
-    # Symmetry of the second derivative: dy(dg/dx) against dx(dg/dy), h^2 |D^3 g|.
+    # Symmetry of the second derivative: hx dy(dg/dx) against hy dx(dg/dy), both
+    # hx hy d2g/dxdy, differing by hx hy h |D^3 g| (h^3 |D^3 g| for square cells).
     cross2 = 0.0
     for a, b, c, d in ((j, i, j + 1, i + 1), (j + 1, i + 1, j, i)):
-        ex = (L[c, b, _GXX] - L[a, b, _GXX]) - (L[a, d, _GYX] - L[a, b, _GYX])
-        ey = (L[c, b, _GXY] - L[a, b, _GXY]) - (L[a, d, _GYY] - L[a, b, _GYY])
+        ex = hx * (L[c, b, _GXX] - L[a, b, _GXX]) - hy * (L[a, d, _GYX] - L[a, b, _GYX])
+        ey = hx * (L[c, b, _GXY] - L[a, b, _GXY]) - hy * (L[a, d, _GYY] - L[a, b, _GYY])
         cross2 = max(cross2, ex * ex + ey * ey)
-    return ERROR_SAFETY * (0.125 * math.sqrt(gap2) + 0.125 * h * math.sqrt(cross2))
+    return ERROR_SAFETY * 0.125 * (math.sqrt(gap2) + math.sqrt(cross2))
 
 
 @njit(cache=True, error_model="numpy")
@@ -852,7 +986,7 @@ def _near_affine(sx, sy, tx, ty, scx, scy, tcx, tcy, t_scale):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _lattice_spans(edges, n, r0, r1, h, cols, covered):
+def _lattice_spans(edges, n, r0, r1, hx, hy, cols, covered):
     """Pass 1 of the lattice path: the covered spans of every row, marked covered.
 
     Returns ``(span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1)``: the first
@@ -866,8 +1000,8 @@ def _lattice_spans(edges, n, r0, r1, h, cols, covered):
     span_lo = np.empty((nrow, half), dtype=np.int64)
     span_hi = np.empty((nrow, half), dtype=np.int64)
     spans = np.zeros(nrow, dtype=np.int64)
-    k0 = r0 // h
-    k1 = r1 // h
+    k0 = r0 // hy
+    k1 = r1 // hy
     ncell = k1 - k0 + 1
     cell_lo = np.full(ncell, 1 << 40, dtype=np.int64)  # cell columns used per cell row
     cell_hi = np.full(ncell, -(1 << 40), dtype=np.int64)
@@ -885,9 +1019,9 @@ def _lattice_spans(edges, n, r0, r1, h, cols, covered):
             # Every pixel of a span is written below (or by _render_face, same spans):
             # marking the span at once is a memset, not a byte store per pixel.
             covered[row, int(c0):int(c1) + 1] = 1
-            kk = row // h - k0
-            cell_lo[kk] = min(cell_lo[kk], int(c0) // h)
-            cell_hi[kk] = max(cell_hi[kk], int(c1) // h)
+            kk = row // hy - k0
+            cell_lo[kk] = min(cell_lo[kk], int(c0) // hx)
+            cell_hi[kk] = max(cell_hi[kk], int(c1) // hx)
         spans[row - r0] = s
     i0 = 1 << 40
     i1 = -(1 << 40)
@@ -900,11 +1034,11 @@ def _lattice_spans(edges, n, r0, r1, h, cols, covered):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _lattice_points(
-    P, Q, n, p, h, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx, scy,
-    t_scale, tcx, tcy,
+    P, Q, n, p, hx, hy, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx,
+    scy, t_scale, tcx, tcy,
 ):
     """Pass 2 of the lattice path: the inverse and its derivatives at the lattice points
-    the cells need, lattice point ``(j, i)`` at ``w = ((i0 + i) h, (k0 + j) h)``.
+    the cells need, lattice point ``(j, i)`` at ``w = ((i0 + i) hx, (k0 + j) hy)``.
 
     Returns ``(L, state, count, iter_sum, iter_max)``: the ``(nj, ni, 6)`` records
     (:data:`_GX` ...), each point's state (:data:`_GOOD` or :data:`_BAD`, :data:`_UNSET`
@@ -921,24 +1055,24 @@ def _lattice_points(
             if 0 <= kk < ncell and cell_lo[kk] <= cell_hi[kk]:
                 lo = min(lo, cell_lo[kk])
                 hi = max(hi, cell_hi[kk] + 1)
-        wy = float((k0 + j) * h)
+        wy = float((k0 + j) * hy)
         for col_cell in range(lo, hi + 1):
             i = col_cell - i0
-            wx = float(col_cell * h)
+            wx = float(col_cell * hx)
             # Second order from the two previous points of the row (or column), else
             # first order from the previous one, else the reverse map.
             if i > 1 and state[j, i - 1] == _GOOD and state[j, i - 2] == _GOOD:
-                zx = L[j, i - 1, _GX] + h * (1.5 * L[j, i - 1, _GXX] - 0.5 * L[j, i - 2, _GXX])
-                zy = L[j, i - 1, _GY] + h * (1.5 * L[j, i - 1, _GXY] - 0.5 * L[j, i - 2, _GXY])
+                zx = L[j, i - 1, _GX] + hx * (1.5 * L[j, i - 1, _GXX] - 0.5 * L[j, i - 2, _GXX])
+                zy = L[j, i - 1, _GY] + hx * (1.5 * L[j, i - 1, _GXY] - 0.5 * L[j, i - 2, _GXY])
             elif i > 0 and state[j, i - 1] == _GOOD:
-                zx = L[j, i - 1, _GX] + h * L[j, i - 1, _GXX]
-                zy = L[j, i - 1, _GY] + h * L[j, i - 1, _GXY]
+                zx = L[j, i - 1, _GX] + hx * L[j, i - 1, _GXX]
+                zy = L[j, i - 1, _GY] + hx * L[j, i - 1, _GXY]
             elif j > 1 and state[j - 1, i] == _GOOD and state[j - 2, i] == _GOOD:
-                zx = L[j - 1, i, _GX] + h * (1.5 * L[j - 1, i, _GYX] - 0.5 * L[j - 2, i, _GYX])
-                zy = L[j - 1, i, _GY] + h * (1.5 * L[j - 1, i, _GYY] - 0.5 * L[j - 2, i, _GYY])
+                zx = L[j - 1, i, _GX] + hy * (1.5 * L[j - 1, i, _GYX] - 0.5 * L[j - 2, i, _GYX])
+                zy = L[j - 1, i, _GY] + hy * (1.5 * L[j - 1, i, _GYY] - 0.5 * L[j - 2, i, _GYY])
             elif j > 0 and state[j - 1, i] == _GOOD:
-                zx = L[j - 1, i, _GX] + h * L[j - 1, i, _GYX]
-                zy = L[j - 1, i, _GY] + h * L[j - 1, i, _GYY]
+                zx = L[j - 1, i, _GX] + hy * L[j - 1, i, _GYX]
+                zy = L[j - 1, i, _GY] + hy * L[j - 1, i, _GYY]
             else:
                 zx, zy = _reverse_start(Q, n, wx, wy, t_scale, tcx, tcy, scx, scy)
             out = _invert_point(
@@ -963,15 +1097,15 @@ def _lattice_points(
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _vertex_cells(tx, ty, h, k0, i0, ncell, ni):
+def _vertex_cells(tx, ty, hx, hy, k0, i0, ncell, ni):
     """Cell states, :data:`_NEAR_VERTEX` at the cells holding a vertex of the face (cone
     points of the map: never interpolated), else :data:`_UNSET`."""
     cell = np.zeros((ncell, ni), dtype=np.uint8)
     for j in range(tx.shape[0]):
-        ka = math.floor((ty[j] - VERTEX_MARGIN) / h) - k0
-        kb = math.floor((ty[j] + VERTEX_MARGIN) / h) - k0
-        ia = math.floor((tx[j] - VERTEX_MARGIN) / h) - i0
-        ib = math.floor((tx[j] + VERTEX_MARGIN) / h) - i0
+        ka = math.floor((ty[j] - VERTEX_MARGIN) / hy) - k0
+        kb = math.floor((ty[j] + VERTEX_MARGIN) / hy) - k0
+        ia = math.floor((tx[j] - VERTEX_MARGIN) / hx) - i0
+        ib = math.floor((tx[j] + VERTEX_MARGIN) / hx) - i0
         for kk in range(max(ka, 0), min(kb, ncell - 1) + 1):
             for i in range(max(ia, 0), min(ib, ni - 2) + 1):
                 cell[kk, i] = _NEAR_VERTEX
@@ -980,35 +1114,38 @@ def _vertex_cells(tx, ty, h, k0, i0, ncell, ni):
 
 #: The interpolant of a cell that has none (its pixels are inverted one by one).
 _NO_INTERPOLANT = (0.0,) * 16
+#: The inverse derivatives of a row of a cell that has none (:func:`_corner_jacobian_row`).
+_NO_JACOBIAN = (0.0,) * 8
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell_interpolant(L, kk, i, h):
+def _cell_interpolant(L, kk, i, hx, hy):
     """Cell ``(kk, i)``'s interpolant as polynomials in the row's fraction ``u`` of the
     cell's height (module notes), for :func:`_interpolant_row`: the 16 coefficients
     ``(ax0, ax1, ax2, ay0, ay1, ay2, bx0, bx1, bx2, by0, by1, by2, cx0, cx1, cy0, cy1)``.
     """
-    inv_h = 1.0 / h
-    hh = 0.5 * h
+    inv_h = 1.0 / hx
+    hh = 0.5 * hx
+    vh = 0.5 * hy
     # Left and right edges: value + u e1 + u^2 e2 (the quadratic correction from the y
     # derivatives); d/dx: d0 + u d1.
     ax0 = L[kk, i, _GX]
     ay0 = L[kk, i, _GY]
-    ax2 = hh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
-    ay2 = hh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
+    ax2 = vh * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
+    ay2 = vh * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
     ax1 = L[kk + 1, i, _GX] - ax0 - ax2
     ay1 = L[kk + 1, i, _GY] - ay0 - ay2
     rx0 = L[kk, i + 1, _GX]
     ry0 = L[kk, i + 1, _GY]
-    rx2 = hh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
-    ry2 = hh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
+    rx2 = vh * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX])
+    ry2 = vh * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY])
     rx1 = L[kk + 1, i + 1, _GX] - rx0 - rx2
     ry1 = L[kk + 1, i + 1, _GY] - ry0 - ry2
     gx0 = (L[kk, i + 1, _GXX] - L[kk, i, _GXX]) * inv_h
     gy0 = (L[kk, i + 1, _GXY] - L[kk, i, _GXY]) * inv_h
     gx1 = (L[kk + 1, i + 1, _GXX] - L[kk + 1, i, _GXX]) * inv_h - gx0
     gy1 = (L[kk + 1, i + 1, _GXY] - L[kk + 1, i, _GXY]) * inv_h - gy0
-    # Along the row: a + s (b + s c), b = (right - left) / h - h g / 2.
+    # Along the row: a + s (b + s c), b = (right - left) / hx - hx g / 2.
     return (
         ax0, ax1, ax2, ay0, ay1, ay2,
         (rx0 - ax0) * inv_h - hh * gx0, (rx1 - ax1) * inv_h - hh * gx1, (rx2 - ax2) * inv_h,
@@ -1032,6 +1169,25 @@ def _interpolant_row(c, u):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _corner_jacobian_row(L, kk, i, u):
+    """The inverse derivatives ``dg/dx``, ``dg/dy`` at the corners of cell ``(kk, i)``,
+    linear down its left edge to the row's fraction ``u``, and from there the change to
+    the right edge's: ``(xx, xy, yx, yy)`` (``dg/dx = xx + i xy``, ``dg/dy = yx + i yy``)
+    at the left edge, then the same four changes."""
+    lxx = L[kk, i, _GXX] + u * (L[kk + 1, i, _GXX] - L[kk, i, _GXX])
+    lxy = L[kk, i, _GXY] + u * (L[kk + 1, i, _GXY] - L[kk, i, _GXY])
+    lyx = L[kk, i, _GYX] + u * (L[kk + 1, i, _GYX] - L[kk, i, _GYX])
+    lyy = L[kk, i, _GYY] + u * (L[kk + 1, i, _GYY] - L[kk, i, _GYY])
+    return (
+        lxx, lxy, lyx, lyy,
+        L[kk, i + 1, _GXX] + u * (L[kk + 1, i + 1, _GXX] - L[kk, i + 1, _GXX]) - lxx,
+        L[kk, i + 1, _GXY] + u * (L[kk + 1, i + 1, _GXY] - L[kk, i + 1, _GXY]) - lxy,
+        L[kk, i + 1, _GYX] + u * (L[kk + 1, i + 1, _GYX] - L[kk, i + 1, _GYX]) - lyx,
+        L[kk, i + 1, _GYY] + u * (L[kk + 1, i + 1, _GYY] - L[kk, i + 1, _GYY]) - lyy,
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _largest_slope2(L, kk, i):
     """The largest squared inverse derivative at the corners of cell ``(kk, i)``."""
     slope2 = 0.0
@@ -1046,7 +1202,7 @@ def _largest_slope2(L, kk, i):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
+def _nearest_corner_start(L, state, kk, i, i0, k0, hx, hy, wx, wy):
     """First-order start from the nearest good corner of cell ``(kk, i)``:
     ``(zx, zy, found)``."""
     near = -1.0
@@ -1054,8 +1210,8 @@ def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
     for cj in (kk, kk + 1):
         for ci in (i, i + 1):
             if state[cj, ci] == _GOOD:
-                ddx = wx - (i0 + ci) * h
-                ddy = wy - (k0 + cj) * h
+                ddx = wx - (i0 + ci) * hx
+                ddy = wy - (k0 + cj) * hy
                 d2 = ddx * ddx + ddy * ddy
                 if near < 0 or d2 < near:
                     near = d2
@@ -1066,8 +1222,8 @@ def _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _invert_from_starts(
-    P, Q, n, p, wx, wy, zx, zy, interpolated, previous, L, state, kk, i, i0, k0, h, tol,
-    max_iter, s_scale, scx, scy, t_scale, tcx, tcy,
+    P, Q, n, p, wx, wy, zx, zy, interpolated, previous, L, state, kk, i, i0, k0, hx, hy,
+    tol, max_iter, s_scale, scx, scy, t_scale, tcx, tcy,
 ):
     """A pixel of a cell not interpolated, inverted one by one.
 
@@ -1095,7 +1251,7 @@ def _invert_from_starts(
             qx = prx + (dx if okj else 0.0)
             qy = pry + (dy if okj else 0.0)
         elif attempt == 2:
-            qx, qy, found = _nearest_corner_start(L, state, kk, i, i0, k0, h, wx, wy)
+            qx, qy, found = _nearest_corner_start(L, state, kk, i, i0, k0, hx, hy, wx, wy)
             if not found:
                 continue
         else:
@@ -1116,7 +1272,7 @@ def _invert_from_starts(
 
 @njit(cache=True, error_model="numpy")
 def _render_face_lattice(
-    sx, sy, tx, ty, family, tol, max_iter, h, budget, source_map, covered, stats
+    sx, sy, tx, ty, family, tol, max_iter, hx, hy, budget, source_map, covered, stats
 ):
     """One face, ``"fast"``: invert on the face's own lattice, fill bilinearly (notes).
 
@@ -1138,37 +1294,38 @@ def _render_face_lattice(
     if r0 > r1:
         return True
     span_lo, span_hi, spans, k0, ncell, cell_lo, cell_hi, i0, i1 = _lattice_spans(
-        edges, n, r0, r1, h, cols, covered
+        edges, n, r0, r1, hx, hy, cols, covered
     )
     if i0 > i1:
         return True
     ni = i1 - i0 + 1
     L, state, count, iter_sum, iter_max = _lattice_points(
-        P, Q, n, p, h, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale, scx,
-        scy, t_scale, tcx, tcy,
+        P, Q, n, p, hx, hy, k0, i0, ni, ncell, cell_lo, cell_hi, tol, max_iter, s_scale,
+        scx, scy, t_scale, tcx, tcy,
     )
     # Pass 3: every covered pixel, interpolated in its cell if the cell's four corners
     # are good and its error bound meets the budget, else inverted on its own. Cell by
     # cell (a convex face has one span per row): the cell's interpolant is computed once,
     # and a good cell's pixels are written by a branch-free loop per row.
-    cell = _vertex_cells(tx, ty, h, k0, i0, ncell, ni)
-    inv_h = 1.0 / h
+    cell = _vertex_cells(tx, ty, hx, hy, k0, i0, ncell, ni)
+    inv_h = 1.0 / hy
+    inv_w = 1.0 / hx
     previous = (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # see _invert_from_starts
     for kk in range(ncell):
         if cell_lo[kk] > cell_hi[kk]:
             continue
-        top = (k0 + kk) * h
+        top = (k0 + kk) * hy
         for col_cell in range(cell_lo[kk], cell_hi[kk] + 1):
             i = col_cell - i0
-            base = col_cell * h
+            base = col_cell * hx
             ok = _UNSET
             coefficients = _NO_INTERPOLANT
             slope2 = 0.0
-            for row in range(max(r0, top), min(r1, top + h - 1) + 1):
+            for row in range(max(r0, top), min(r1, top + hy - 1) + 1):
                 if spans[row - r0] == 0:
                     continue
                 c_lo = max(span_lo[row - r0, 0], base)
-                c_hi = min(span_hi[row - r0, 0], base + h - 1)
+                c_hi = min(span_hi[row - r0, 0], base + hx - 1)
                 if c_lo > c_hi:
                     continue
                 if ok == _UNSET:
@@ -1183,12 +1340,12 @@ def _render_face_lattice(
                         and state[kk + 1, i + 1] == _GOOD
                     ):
                         ok = _BAD
-                    elif ok == _NEAR_VERTEX or _cell_error(L, kk, i, h) > budget:
+                    elif ok == _NEAR_VERTEX or _cell_error(L, kk, i, hx, hy) > budget:
                         ok = _ROUGH
                     else:
                         ok = _GOOD
                     if ok != _BAD:
-                        coefficients = _cell_interpolant(L, kk, i, h)
+                        coefficients = _cell_interpolant(L, kk, i, hx, hy)
                     if ok == _ROUGH:
                         slope2 = _largest_slope2(L, kk, i)
                 ax, ay, bx, by, cx2, cy2 = _interpolant_row(coefficients, (row - top) * inv_h)
@@ -1200,6 +1357,9 @@ def _render_face_lattice(
                     continue
                 wy = float(row)
                 previous = (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                jacobian = _NO_JACOBIAN
+                if ok == _ROUGH:
+                    jacobian = _corner_jacobian_row(L, kk, i, (row - top) * inv_h)
                 for c in range(c_lo, c_hi + 1):
                     wx = float(c)
                     zx = zy = 0.0
@@ -1209,21 +1369,31 @@ def _render_face_lattice(
                         zx = ax + sl * (bx + sl * cx2)
                         zy = ay + sl * (by + sl * cy2)
                         # A rough cell's interpolant is often better than its error
-                        # bound: take it where the forward residual, mapped back through
-                        # the largest inverse derivative at the cell's corners, meets the
-                        # budget (values only: about 40% of a Newton evaluation).
+                        # bound. The forward residual e there (values only: about 40% of
+                        # a Newton evaluation) times the largest inverse derivative at
+                        # the cell's corners bounds its error to first order; within
+                        # ROUGH_BOUND budgets, one step with the corners' inverse
+                        # derivative interpolated to the pixel (no evaluation) leaves a
+                        # second-order error (module notes).
                         check = _three_point_core(P, n, p, zx, zy, False)
                         if check[6] >= NEAR_EDGE * s_scale:
                             ex = wx - check[0]
                             ey = wy - check[1]
-                            accepted = (ex * ex + ey * ey) * slope2 <= budget * budget
+                            accepted = (ex * ex + ey * ey) * slope2 <= (
+                                ROUGH_BOUND * budget) ** 2
+                            if accepted:
+                                t = sl * inv_w
+                                zx += (jacobian[0] + t * jacobian[4]) * ex + (
+                                    jacobian[2] + t * jacobian[6]) * ey
+                                zy += (jacobian[1] + t * jacobian[5]) * ex + (
+                                    jacobian[3] + t * jacobian[7]) * ey
                     if not accepted:
                         count += 1
                         zx, zy, res, steps, its, fz_re, fz_im, fzb_re, fzb_im, have = (
                             _invert_from_starts(
                                 P, Q, n, p, wx, wy, zx, zy, ok != _BAD, previous, L, state,
-                                kk, i, i0, k0, h, tol, max_iter, s_scale, scx, scy, t_scale,
-                                tcx, tcy,
+                                kk, i, i0, k0, hx, hy, tol, max_iter, s_scale, scx, scy,
+                                t_scale, tcx, tcy,
                             )
                         )
                         iter_sum += its

@@ -22,6 +22,7 @@ from retarget.mesh import regular_mesh
 from retarget.pipeline import retarget
 from retarget.render import (
     COMPILED_FAMILIES,
+    HOLE_RADIUS,
     HOLE_TILE,
     HOLE_WINDOWS,
     REFINE_TOLERANCE,
@@ -95,7 +96,7 @@ def _kernel(mesh, deformed, shape, family, step, tol):
         np.ascontiguousarray(source.real), np.ascontiguousarray(source.imag),
         np.ascontiguousarray(targets.real), np.ascontiguousarray(targets.imag),
         (signed_area(targets) > 0).astype(np.uint8), _raster.FAMILY_CODES[family], tol, 50,
-        step, REFINE_TOLERANCE, source_map, covered, stats,
+        step, REFINE_TOLERANCE, source_map, covered, stats, numba.get_num_threads(),
     )
     return source_map, covered.astype(bool), stats
 
@@ -171,6 +172,10 @@ def test_fast_on_the_pipeline_solve(pipeline_solve, family):
     assert np.quantile(deviation, 0.999) < 0.01
     if family == "mean_value":  # the lattice path: fewer inversions than pixels
         assert fast.inverted_points < 0.95 * shape[0] * shape[1]
+        # A rough cell's pixels take the interpolant plus one step with the corners'
+        # inverse derivative: they were most of the 1% worst (99% at 0.0072 px before the
+        # step, 0.0029 px with it).
+        assert np.quantile(deviation, 0.99) < 0.4 * REFINE_TOLERANCE
     # The forward map of fast's source positions hits the pixel centres.
     if exact.uncovered_pixels == 0:
         residual = _forward_residual(mesh, deformed, shape, fast.source_map, family)
@@ -256,6 +261,32 @@ def test_non_convex_face_covered_once(cat, mesh):
     assert np.abs(compiled.source_map - reference.source_map).max() < 1e-3
 
 
+def test_per_pixel_path_meets_its_tolerance_on_distorted_faces(cat, mesh):
+    # Jittered vertices: non-convex and far-from-affine faces, on which the history
+    # predictor often misses tol and the chord step (carried Jacobian, values-only check)
+    # takes over. Whatever path a pixel took, it is accepted only within tol.
+    rows, cols = cat.shape[:2]
+    inner = np.ones(mesh.vertices.size)
+    inner[mesh.boundary] = 0.0  # the outline stays the image's
+    jitter = np.random.default_rng(3).normal(0, 7.0, mesh.vertices.size) * inner
+    deformed = mesh.vertices + jitter * np.exp(1j * np.arange(mesh.vertices.size))
+    targets = deformed[mesh.faces]
+    assert (signed_area(targets) > 0).all()
+    edges = np.roll(targets, -1, axis=1) - targets
+    turns = np.imag(np.conj(edges) * np.roll(edges, -1, axis=1))
+    assert (turns < 0).any(axis=1).sum() >= 8
+    shape = (rows, cols)
+    for tol in (1e-3, 1e-6):
+        source_map, covered, stats = _kernel(mesh, deformed, shape, "mean_value", 0, tol)
+        assert covered.all() and stats[:, 3].sum() == 0
+        assert stats[:, 0].sum() == rows * cols  # every pixel inverted once
+        residual = _forward_residual(mesh, deformed, shape, source_map, "mean_value")
+        assert residual.max() < tol + 1e-4  # + float32 rounding of the positions
+    # The fast and exact maps agree to the fast tolerance's effect.
+    fast_map = _kernel(mesh, deformed, shape, "mean_value", 0, 1e-3)[0]
+    assert np.abs(fast_map - source_map).max() < 0.01
+
+
 def test_coverage_matches_numpy_engine_pixel_for_pixel(cat, mesh):
     rows, cols = cat.shape[:2]
     deformed = 0.55 * mesh.vertices + 3.3 + 1.7j
@@ -334,11 +365,13 @@ def test_uncovered_pixels_filled_and_counted(cat, mesh):
     assert counts[0] == counts[1]  # both count by the same pixel-centre test
 
 
-@pytest.mark.parametrize("case", ["specks", "one large hole", "many tiles", "no hole"])
+@pytest.mark.parametrize(
+    "case", ["specks", "one large hole", "many tiles", "near and far", "no hole"])
 def test_nearest_covered_is_at_the_distance_transform_distance(case):
-    # The windowed search gives, for every hole, a covered pixel exactly as near as the
-    # whole map's Euclidean distance transform says the nearest is, in each of its paths:
-    # windows, a hole larger than a window's padding, and more tiles than windows.
+    # The search gives, for every hole, a covered pixel exactly as near as the whole map's
+    # Euclidean distance transform says the nearest is, in each of its paths: the rings
+    # of offsets (specks, many tiles), windows, a hole larger than a window's padding,
+    # more tiles than windows, and holes of both kinds at once.
     from scipy import ndimage
 
     rng = np.random.default_rng(len(case))
@@ -352,6 +385,10 @@ def test_nearest_covered_is_at_the_distance_transform_distance(case):
         covered[40 : 40 + 3 * HOLE_TILE, 50 : 50 + 3 * HOLE_TILE] = False
     elif case == "many tiles":
         covered.ravel()[rng.choice(rows * cols, 4 * HOLE_WINDOWS, replace=False)] = False
+    elif case == "near and far":
+        covered[3, :] = False  # a sliver the rings place
+        covered[60:60 + 2 * HOLE_RADIUS + 3, 70:90] = False  # a centre past HOLE_RADIUS
+        covered[150:153, 200:260] = False
     holes, nearest = _nearest_covered(covered)
     np.testing.assert_array_equal(holes, np.flatnonzero(~covered))
     assert covered.ravel()[nearest].all()
@@ -446,18 +483,28 @@ def _hexagon(scale_x: float, scale_y: float) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize(
     "scale_x, scale_y, expected",
-    [(1.0, 1.0, 5), (0.75, 1.0, 5), (2.0, 3.0, 5), (0.5, 1.0, 3), (1.0, 0.3, 2),
-     (0.05, 1.0, 2)],
+    [(1.0, 1.0, (5, 5)), (0.75, 1.0, (5, 5)), (2.0, 3.0, (5, 5)), (0.5, 1.0, (3, 5)),
+     (1.0, 0.3, (5, 2)), (0.05, 1.0, (2, 5)), (0.5, 0.25, (3, 2))],
 )
-def test_face_step_shrinks_with_the_squeeze(scale_x, scale_y, expected):
-    # The inverse map's largest stretch is 1 / min(scale); the step keeps 5 up to
-    # STEP_STRETCH = 1.5 and shrinks as 1 / stretch past it, never under 2.
+def test_face_step_shrinks_with_the_squeeze_along_each_axis(scale_x, scale_y, expected):
+    # The inverse map's stretch along x is 1 / scale_x (along y 1 / scale_y); each axis's
+    # step keeps 5 up to STEP_STRETCH = 1.5 and shrinks as 1 / stretch past it, never
+    # under 2.
     source, deformed = _hexagon(scale_x, scale_y)
-    step = _raster._face_step(source.real, source.imag, deformed.real, deformed.imag, 5)
-    assert step == expected
-    # Rotating the face does not change the stretch.
-    turned = (deformed - 30 - 30j) * np.exp(0.7j) + 30 + 30j
-    assert _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5) == step
+    steps = _raster._face_step(source.real, source.imag, deformed.real, deformed.imag, 5)
+    assert steps == expected
+    # A quarter turn swaps the axes.
+    turned = (deformed - 30 - 30j) * 1j + 30 + 30j
+    assert _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5) == (
+        expected[::-1])
+    # At any angle neither step is under the one the largest stretch gives (the stretch
+    # along an axis is at most the largest).
+    largest = 1 / min(scale_x, scale_y)
+    isotropic = 5 if largest <= 1.5 else max(2, int(5 * 1.5 / largest))
+    for angle in np.linspace(0.1, 3.0, 7):
+        turned = (deformed - 30 - 30j) * np.exp(1j * angle) + 30 + 30j
+        steps = _raster._face_step(source.real, source.imag, turned.real, turned.imag, 5)
+        assert min(steps) >= isotropic
 
 
 def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
@@ -471,9 +518,11 @@ def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
     mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - half)
     deformed = result.deformed - half
     targets = deformed[mesh.faces]
-    steps = [_raster._face_step(s.real, s.imag, t.real, t.imag, 5)
-             for s, t in zip(mesh.vertices[mesh.faces], targets, strict=True)]
-    assert min(steps) == 2 and max(steps) == 5
+    steps = np.array([_raster._face_step(s.real, s.imag, t.real, t.imag, 5)
+                      for s, t in zip(mesh.vertices[mesh.faces], targets, strict=True)])
+    # Squeezed along x only: narrow cells, the full height (anisotropic cells).
+    assert steps[:, 0].min() == 2 and steps[:, 1].max() == 5
+    assert (steps[:, 0] < steps[:, 1]).mean() > 0.5
     shape = result.image.shape[:2]
     exact = render(cat, mesh, deformed, shape, accuracy="exact")
     fast = render(cat, mesh, deformed, shape)
@@ -481,7 +530,7 @@ def test_fast_within_005_pixel_of_exact_on_a_strong_squeeze(cat):
     assert fast.not_converged == exact.not_converged
     deviation = np.hypot(*(fast.source_map - exact.source_map).transpose(2, 0, 1))
     assert deviation.max() < 0.05
-    assert np.quantile(deviation, 0.99) < REFINE_TOLERANCE
+    assert np.quantile(deviation, 0.99) < 0.4 * REFINE_TOLERANCE
 
 
 def _overlapping_warp():
@@ -606,6 +655,83 @@ def test_overlapping_faces_render_the_same_in_every_run():
     # interleaved).
     alone = render(photo, mesh, deformed, shape, threads=1)
     np.testing.assert_array_equal(alone.source_map, first.source_map)
+
+
+@numba.njit(parallel=True)
+def _take_tickets(count, workers, counter):
+    """The schedule of render_faces: workers take numbers from one counter until none is
+    left; how often each number was taken."""
+    taken = np.zeros(count, dtype=np.int64)
+    for _ in numba.prange(workers):
+        while True:
+            k = _raster._fetch_add(counter, 1, 1)
+            if k >= count:
+                break
+            taken[k] += 1
+    return taken
+
+
+def test_the_schedule_hands_out_every_chunk_once():
+    for workers in (1, 2, 5):
+        counter = np.zeros(3, dtype=np.int64)
+        taken = _take_tickets(20000, workers, counter)
+        assert (taken == 1).all()
+        # Each worker's last, empty-handed, draw; the other counters untouched.
+        np.testing.assert_array_equal(counter, [0, 20000 + workers, 0])
+
+
+def test_one_call_renders_the_passes_in_order():
+    # The overlapping warp's passes (the rest, then groups of faces that may overlap) in
+    # one kernel call give what one call per pass, in order, gives.
+    _, mesh, deformed, shape = _overlapping_warp()
+    faces = np.asarray(mesh.faces)
+    targets = deformed[faces]
+    arrays = [np.ascontiguousarray(a) for a in (mesh.vertices[faces].real,
+              mesh.vertices[faces].imag, targets.real, targets.imag)]
+    from retarget.render import _disjoint_groups, _overlap_suspects
+
+    usable = signed_area(targets) > 0
+    overlapping = usable & _overlap_suspects(faces, mesh.vertices[faces], targets)
+    passes = np.where(usable & ~overlapping, 1, 0)
+    for group, chosen in enumerate(_disjoint_groups(targets, overlapping), start=2):
+        passes[chosen] = group
+    assert passes.max() >= 3
+    one = [np.zeros((*shape, 2), np.float32), np.zeros(shape, np.uint8),
+           np.zeros((faces.shape[0], 4), np.int64)]
+    _raster.render_faces(*arrays, passes, 1, 1e-3, 50, 5, REFINE_TOLERANCE, *one, 2)
+    each = [np.zeros((*shape, 2), np.float32), np.zeros(shape, np.uint8),
+            np.zeros((faces.shape[0], 4), np.int64)]
+    for p in range(1, passes.max() + 1):
+        stats = np.zeros_like(each[2])
+        _raster.render_faces(*arrays, (passes == p).astype(np.uint8), 1, 1e-3, 50, 5,
+                             REFINE_TOLERANCE, each[0], each[1], stats, 2)
+        each[2][passes == p] = stats[passes == p]
+    for a, b in zip(one, each, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_kernel_renders_each_usable_face_once_whatever_the_schedule(pipeline_solve):
+    _, mesh, deformed, shape = pipeline_solve
+    faces = np.asarray(mesh.faces)
+    targets = deformed[faces]
+    usable = signed_area(targets) > 0
+    kept = usable & (np.arange(faces.shape[0]) % 3 != 0)  # holes in the list of faces
+    arrays = [np.ascontiguousarray(a) for a in (mesh.vertices[faces].real,
+              mesh.vertices[faces].imag, targets.real, targets.imag)]
+    labels = _locate_on_lattice(targets, 0.0, 0.0, 1.0, shape[1], shape[0]).reshape(shape)
+    runs = []
+    for workers in (1, 2, 3):  # 3 workers on at most 2 threads
+        source_map = np.zeros((*shape, 2), dtype=np.float32)
+        covered = np.zeros(shape, dtype=np.uint8)
+        stats = np.full((faces.shape[0], 4), -1, dtype=np.int64)
+        _raster.render_faces(*arrays, kept.astype(np.uint8), 1, 1e-3, 50, 5, REFINE_TOLERANCE,
+                             source_map, covered, stats, workers)
+        np.testing.assert_array_equal(covered.astype(bool), (labels >= 0) & kept[labels])
+        assert (stats[~kept] == 0).all() and (stats[kept, 0] > 0).all()
+        runs.append((source_map, stats))
+    for source_map, stats in runs[1:]:
+        np.testing.assert_array_equal(source_map, runs[0][0])
+        np.testing.assert_array_equal(stats, runs[0][1])
 
 
 def test_the_render_does_not_depend_on_the_threads(pipeline_solve):
