@@ -78,7 +78,8 @@ def remap_seconds(runs: int = 50) -> float:
 
 def clear_size_caches() -> None:
     """Forget what the library keeps per image size (geometry, assembly plans, symbolic
-    factorisations), so that the next job runs as the first of its size would."""
+    factorisations, index maps, condition estimates), so that the next job runs as the
+    first of its size would."""
     from retarget import energy, pipeline, solve
 
     pipeline._shared_geometry.cache_clear()
@@ -86,6 +87,10 @@ def clear_size_caches() -> None:
         energy._PLANS.clear()
     with solve._SYMBOLIC_LOCK:
         solve._SYMBOLIC.clear()
+    with solve._BLOCKS_LOCK:
+        solve._BLOCKS.clear()
+    with pipeline._PROBES_LOCK:
+        pipeline._PROBES.clear()
 
 
 def time_case(image: np.ndarray, aspect: str, runs: int, crop: str,

@@ -25,7 +25,9 @@ import dataclasses
 import functools
 import math
 import re
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -81,7 +83,7 @@ from retarget.lines import (
 )
 from retarget.mesh import MESH_KINDS, Mesh, locate, regular_mesh
 from retarget.render import _check_sampling, render
-from retarget.solve import ConformalSolver
+from retarget.solve import CONDITION_LIMIT, ConformalSolver
 
 __all__ = [
     "MAX_ASPECT",
@@ -477,7 +479,9 @@ def retarget(
                 grid, coordinates, constraints, line_matrix,
                 # The line term's first solve is of the border alone: with handles the
                 # constraints differ, and a solver of its own is made.
-                line_solver if handles is None else None),
+                line_solver if handles is None else None,
+                probe_key=(mesh, cols, rows, edge, out_width, out_height, coordinates,
+                           boundary) if handles is None and line_matrix is None else None),
         )
     except ValueError as error:
         if handles is None:
@@ -602,6 +606,7 @@ def _refactoring_solve(
     constraints: Constraints,
     line_matrix: sp.csr_matrix | None = None,
     solver: ConformalSolver | None = None,
+    probe_key: tuple | None = None,
 ) -> WeightedSolve:
     """The default ``solve`` of :func:`_solve_without_foldovers`: one solver, factorised on
     the first call and refactorised numerically on the next ones.
@@ -622,6 +627,10 @@ def _refactoring_solve(
         The line-bending term (the solver's ``extra``).
     solver : ConformalSolver, optional
         A factorised solver of ``constraints`` to start from.
+    probe_key : tuple, optional
+        The geometry (mesh, border) of ``grid`` and ``constraints`` without handles or a
+        line term: the first factorisation skips the condition probe when an earlier job
+        of this geometry probed weights close enough (:func:`_needs_probe`).
 
     Returns
     -------
@@ -635,7 +644,10 @@ def _refactoring_solve(
         matrix = conformal_energy_matrix(grid, coordinates, weights)
         if first is None:
             if solver is None:
-                solver = ConformalSolver(matrix, constraints, extra=line_matrix)
+                probe = _needs_probe(probe_key, weights)
+                solver = ConformalSolver(matrix, constraints, extra=line_matrix, probe=probe)
+                if probe:
+                    _remember_probe(probe_key, weights, solver.condition_estimate)
             else:
                 solver.refactor(matrix, extra=line_matrix)
             first = weights
@@ -649,6 +661,42 @@ def _refactoring_solve(
         return solver.solve(), matrix
 
     return solve
+
+
+_PROBES: OrderedDict[tuple, tuple[NDArray[np.float64], float]] = OrderedDict()
+_PROBES_LOCK = threading.Lock()
+
+
+def _needs_probe(key: tuple | None, weights: NDArray[np.float64]) -> bool:
+    """Whether the first factorisation of a job of geometry ``key`` must run the condition
+    probe: unless an earlier job of it probed weights ``w0`` (its estimate ``c0``) and
+    ``c0 * max(w / w0) / min(w / w0)`` stays within the limit. The energy is a positively
+    weighted sum of the same faces' PSD terms under the same constraints, so it is
+    singular exactly when that job's was, and conditioned at most the weights' spread
+    worse (the argument of the fold-over rounds' :data:`REWEIGHT_PROBE_SPREAD`). The
+    probe took 1.6 ms of a 1 MP job; every job of a batch or the service has the
+    geometry of the first of its size."""
+    if key is None:
+        return True
+    with _PROBES_LOCK:
+        known = _PROBES.get(key)
+        if known is not None:
+            _PROBES.move_to_end(key)
+    if known is None or known[0].shape != weights.shape:
+        return True
+    ratio = weights / known[0]
+    return not known[1] * float(ratio.max() / ratio.min()) <= CONDITION_LIMIT
+
+
+def _remember_probe(key: tuple | None, weights: NDArray[np.float64],
+                    condition: float | None) -> None:
+    """Keep a probed job's weights and condition estimate for :func:`_needs_probe`."""
+    if key is None or condition is None:
+        return
+    with _PROBES_LOCK:
+        _PROBES[key] = (weights.copy(), condition)
+        while len(_PROBES) > GEOMETRY_CACHE_SIZE:
+            _PROBES.popitem(last=False)
 
 
 def _solve_without_foldovers(

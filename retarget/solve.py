@@ -175,7 +175,8 @@ class ConformalSolver:
                 f"{type(constraints).__name__}"
             )
         self._constraints = constraints
-        self._matrix = _check_matrix(matrix, constraints.vertex_count)
+        # Hermitian only once the blocks (and their mirror map) of its pattern are known.
+        self._matrix = _check_matrix(matrix, constraints.vertex_count, hermitian=False)
         self._extra = _check_extra(extra, constraints)
         if len(constraints) == 0:
             raise ValueError(
@@ -242,11 +243,22 @@ class ConformalSolver:
             )
         self._constraint_values(None, None)  # duplicates must agree
         self._fixed = fixed
-        self._blocks = _QuadraticBlocks(self._matrix, self._extra, fixed, self.is_complex)
+        self._blocks = _shared_blocks(self._matrix, self._extra, fixed, self.is_complex)
+        _check_hermitian(self._matrix, self._blocks)
         q_ff, q_fa = self._blocks.split(self._matrix)
         self._core = _EliminatedKKT(q_ff, q_fa, self._blocks.free, fixed, sp.csr_matrix(rows),
                                     method, probe, self._blocks.energy_norm(self._matrix))
         self._schur: NDArray[np.complex128] | None = None
+
+    @property
+    def condition_estimate(self) -> float | None:
+        """The condition probe's lower bound of the constrained system's condition number
+        at the last factorisation, or None if the probe did not run then. Under the same
+        constraints, a matrix of the same faces with other positive weights is conditioned
+        at most the weights' largest ratio to these times worse
+        (:meth:`refactor`): what :func:`retarget.pipeline.retarget` reads to skip the
+        probe of the next image of a size."""
+        return getattr(self._core.factor, "condition", None)
 
     @property
     def method(self) -> str:
@@ -305,10 +317,10 @@ class ConformalSolver:
         if not isinstance(extra, _Unchanged):
             extra = _check_extra(extra, self._constraints)
             if not (self._blocks.matches(checked) and self._blocks.take_extra(extra)):
-                self._blocks = _QuadraticBlocks(checked, extra, self._fixed, self.is_complex)
+                self._blocks = _shared_blocks(checked, extra, self._fixed, self.is_complex)
             self._extra = extra
         if not self._blocks.matches(checked):
-            self._blocks = _QuadraticBlocks(checked, self._extra, self._fixed, self.is_complex)
+            self._blocks = _shared_blocks(checked, self._extra, self._fixed, self.is_complex)
         q_ff, q_fa = self._blocks.split(checked)
         self._core.refactor(q_ff, q_fa, probe, self._blocks.energy_norm(checked))
         self._matrix = checked
@@ -810,11 +822,12 @@ class _SuperLUKKT:
         # A nearly zero pivot shows as a huge solution for a generic right-hand side: one
         # solve, where reading the pivots (U's diagonal) would copy all of U (1.5 ms of a
         # 10 ms factorisation at 1 MP).
-        if probe and system.shape[0] and _condition_probe(self.lu.solve, system.shape[0],
-                                                system.dtype) > (
-            CONDITION_LIMIT / self.system_norm
-        ):
-            raise _vanishing_pivot()
+        self.condition = None
+        if probe and system.shape[0]:
+            growth = _condition_probe(self.lu.solve, system.shape[0], system.dtype)
+            if growth > CONDITION_LIMIT / self.system_norm:
+                raise _vanishing_pivot()
+            self.condition = growth * self.system_norm
 
     def solve(self, rhs: NDArray) -> NDArray:
         dtype = np.result_type(self.system.dtype, rhs.dtype)
@@ -919,6 +932,7 @@ class _QuasiDefiniteLDL:
         # constraints' null space still makes it huge; but the multipliers' response
         # (G H^-1 G^T)^-1 and |K| grow with the term, and at line weights of 2048 and more
         # made well-posed photo systems read as singular.
+        self.condition = None
         if not probe:
             return
         if scale is None:
@@ -929,6 +943,7 @@ class _QuasiDefiniteLDL:
             limit = CONDITION_LIMIT / self._kkt_norm(scale)
         if growth > limit:
             raise _vanishing_pivot()
+        self.condition = growth / limit * CONDITION_LIMIT
 
     def _kkt_norm(self, q_norm: float) -> float:
         """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``."""
@@ -1257,11 +1272,11 @@ def _remember_ordering(key: bytes, perm_c: NDArray) -> None:
 
 
 def _check_matrix(
-    matrix: ArrayLike | sp.spmatrix, count: int, known: _QuadraticBlocks | None = None
+    matrix: ArrayLike | sp.spmatrix, count: int, known: _QuadraticBlocks | None = None,
+    *, hermitian: bool = True,
 ) -> sp.csr_matrix:
-    """The energy matrix checked, as canonical complex CSR. With the pattern of ``known``
-    (a reweighted matrix of one mesh) the Hermitian check compares every entry with its
-    mirrored one by ``known``'s map, without the transposed and subtracted copies."""
+    """The energy matrix checked, as canonical complex CSR; Hermitian unless
+    ``hermitian`` is False (:func:`_check_hermitian` later)."""
     try:
         result = sp.csr_matrix(matrix, dtype=np.complex128)
     except (TypeError, ValueError) as error:
@@ -1273,16 +1288,53 @@ def _check_matrix(
     if result.nnz and not np.all(np.isfinite(result.data)):
         raise ValueError("matrix must be finite")
     result = _canonical(result)
-    scale = float(np.abs(result.data).max(initial=0.0))
-    if known is not None and known.mirror is not None and known.matches(result):
-        data = result.data
+    if hermitian:
+        _check_hermitian(result, known)
+    return result
+
+
+def _check_hermitian(matrix: sp.csr_matrix, known: _QuadraticBlocks | None = None) -> None:
+    """ValueError unless the canonical ``matrix`` is Hermitian. With the pattern of
+    ``known`` (a reweighted matrix of one mesh) every entry is compared with its
+    mirrored one by ``known``'s map, without the transposed and subtracted copies."""
+    scale = float(np.abs(matrix.data).max(initial=0.0))
+    if known is not None and known.mirror is not None and known.matches(matrix):
+        data = matrix.data
         asymmetry = float(np.abs(data - np.conj(data[known.mirror])).max(initial=0.0))
     else:
-        difference = abs(result - result.conj().T)
+        difference = abs(matrix - matrix.conj().T)
         asymmetry = float(difference.max()) if difference.nnz else 0.0
     if asymmetry > 1e-10 * scale:
         raise ValueError("matrix must be Hermitian")
-    return result
+
+
+_BLOCKS: OrderedDict[bytes, _QuadraticBlocks] = OrderedDict()
+_BLOCKS_LOCK = threading.Lock()
+
+
+def _shared_blocks(matrix: sp.csr_matrix, extra: sp.csr_matrix | None,
+                   fixed: NDArray[np.intp], is_complex: bool) -> _QuadraticBlocks:
+    """The index maps of this matrix pattern and these fixed unknowns: those an earlier
+    solver made (every image of one size in a batch or the service has the same, and
+    making them took 1.2 ms of a 1 MP job, the full Hermitian check 0.7 ms more), or new
+    ones. Shared only without ``extra``: :meth:`_QuadraticBlocks.take_extra` changes a
+    solver's own maps, and every image's lines make a pattern of their own."""
+    if extra is not None:
+        return _QuadraticBlocks(matrix, extra, fixed, is_complex)
+    key = _pattern_key(matrix) + hashlib.blake2b(
+        np.ascontiguousarray(fixed, dtype=np.int64), digest_size=16).digest() + bytes(
+        [is_complex])
+    with _BLOCKS_LOCK:
+        blocks = _BLOCKS.get(key)
+        if blocks is not None:
+            _BLOCKS.move_to_end(key)
+            return blocks
+    blocks = _QuadraticBlocks(matrix, None, fixed, is_complex)
+    with _BLOCKS_LOCK:
+        _BLOCKS[key] = blocks
+        while len(_BLOCKS) > ORDERING_CACHE_SIZE:
+            _BLOCKS.popitem(last=False)
+    return blocks
 
 
 def _point_groups(points: NDArray[np.complex128]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:

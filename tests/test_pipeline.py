@@ -249,3 +249,43 @@ def test_cached_geometry_is_a_fresh_computation_and_not_shared():
     np.testing.assert_array_equal(again[1].row_values, expected[1].row_values)
     assert (again[1].row_operator != expected[1].row_operator).nnz == 0
     np.testing.assert_array_equal(again[2], expected[2])
+
+
+def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
+    from collections import OrderedDict
+
+    from retarget import pipeline, solve
+
+    probes = []
+    original = solve._condition_probe
+
+    def counted(*args, **kwargs):
+        probes.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(solve, "_condition_probe", counted)
+    monkeypatch.setattr(pipeline, "_PROBES", OrderedDict())
+    first = cv2.resize(data.coffee(), (240, 160), interpolation=cv2.INTER_AREA)
+    second = cv2.resize(data.chelsea(), (240, 160), interpolation=cv2.INTER_AREA)
+    retarget(first, aspect="1:1", crop="none")
+    assert probes
+    probes.clear()
+    skipped = retarget(second, aspect="1:1", crop="none")
+    assert not probes and skipped.diagnostics["stiffening_rounds"] == 0
+    # The probe only reads the factorisation: a job that runs it gives the same map.
+    monkeypatch.setattr(pipeline, "_PROBES", OrderedDict())
+    probed = retarget(second, aspect="1:1", crop="none")
+    assert probes
+    np.testing.assert_array_equal(skipped.deformed, probed.deformed)
+    # An estimate whose spread of weights could reach the limit: probed again.
+    (key, (weights, _)), = pipeline._PROBES.items()
+    pipeline._PROBES[key] = (weights, solve.CONDITION_LIMIT / 2)
+    probes.clear()
+    retarget(first, aspect="1:1", crop="none")
+    assert probes
+    # Another geometry (size), handles or a line term: probed as before.
+    for options in ({"aspect": "4:3"}, {"aspect": "1:1", "points": [((60, 60), (50, 60))]}):
+        probes.clear()
+        retarget(second, crop="none", **options)
+        retarget(second, crop="none", **options)
+        assert len(probes) >= (1 if "points" not in options else 2)

@@ -953,3 +953,56 @@ def test_the_symbolic_pattern_holds_q_and_the_gram_matrix_on_both_paths():
                                    np.asarray(indptr).ravel()), shape=(n, n))
         expected = sp.tril(q_ff + 3.0 * gram)
         assert abs(assembled - expected).max() <= 1e-14 * abs(expected).max()
+
+
+def test_solvers_of_one_pattern_share_their_index_maps_and_still_check(monkeypatch):
+    from collections import OrderedDict
+
+    from retarget import solve
+
+    mesh, problems = real_problems("hexagon")
+    constraints = problems["border and points"]
+    first = ConformalSolver(conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 90)),
+                            constraints)
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 91))
+    shared = ConformalSolver(matrix, constraints)
+    assert shared._blocks is first._blocks
+    monkeypatch.setattr(solve, "_BLOCKS", OrderedDict())
+    own = ConformalSolver(matrix, constraints)
+    assert own._blocks is not first._blocks
+    np.testing.assert_array_equal(shared.solve(), own.solve())
+    # Same pattern, not Hermitian: the constructor's gathered check refuses it.
+    skewed = matrix.copy()
+    upper = np.flatnonzero(np.repeat(np.arange(skewed.shape[0]), np.diff(skewed.indptr))
+                           < skewed.indices)
+    skewed.data[upper[:3]] *= 1.5
+    with pytest.raises(ValueError, match="Hermitian"):
+        ConformalSolver(skewed, constraints)
+    # Other fixed unknowns, or an extra term (whose values a refactorisation changes in
+    # the maps), get maps of their own.
+    other = ConformalSolver(matrix, problems["vertices and points"])
+    assert other._blocks is not own._blocks
+    extra = symmetric_extra(mesh.vertices.shape[0], 92)
+    with_extra = ConformalSolver(matrix, constraints, extra=extra)
+    again = ConformalSolver(matrix, constraints, extra=extra)
+    assert with_extra._blocks is not again._blocks and with_extra._blocks is not own._blocks
+
+
+@pytest.mark.parametrize("method", ["ldl", "lu"])
+def test_the_condition_estimate_grows_with_the_weights_spread(method):
+    square = mesh_of("square")
+    constraints = sliding_boundary(square, 30.0, 40.0)
+    right = square.vertices[square.faces].mean(axis=1).real > 0.5 * square.width
+    estimates = []
+    for light in (1.0, 1e-3, 1e-6):
+        matrix = conformal_energy_matrix(square, FAMILY, np.where(right, light, 1.0))
+        solver = ConformalSolver(matrix, constraints, method=method)
+        estimates.append(solver.condition_estimate)
+        solver.refactor(matrix, probe=False)
+        assert solver.condition_estimate is None
+    assert estimates[0] >= 1.0
+    # A lower bound of the condition number, which grows at least ~ the spread here.
+    assert estimates[1] > 100 * estimates[0] and estimates[2] > 100 * estimates[1]
+    unprobed = ConformalSolver(conformal_energy_matrix(square, FAMILY), constraints,
+                               method=method, probe=False)
+    assert unprobed.condition_estimate is None
