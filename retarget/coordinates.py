@@ -54,6 +54,7 @@ from retarget._validate import check_integer
 __all__ = [
     "FAMILIES",
     "barycentric_coordinates",
+    "edges_cross",
     "gamma_coordinates",
     "regular_polygon",
     "signed_area",
@@ -116,6 +117,43 @@ def signed_area(polygon: ArrayLike) -> float | FloatArray:
     """
     z = np.asarray(polygon, dtype=np.complex128)
     return np.imag(np.conj(z) * np.roll(z, -1, axis=-1)).sum(axis=-1) / 2
+
+
+def edges_cross(polygons: ArrayLike) -> NDArray[np.bool_]:
+    """Whether two non-adjacent edges of each polygon cross or touch.
+
+    A polygon whose edges cross is not simple: its signed area can still be positive and
+    its interior angles still sum to ``(n - 2) pi`` (seen on squeezed hexagons of solved
+    warps), and it then overlaps itself or its neighbours like a fold-over. Edges
+    ``a -> b`` and ``c -> d`` meet when neither pair of endpoints lies strictly on one
+    side of the other edge's line; collinear overlaps count, so a degenerate polygon is
+    reported too. Triangles never cross.
+
+    Parameters
+    ----------
+    polygons : (F, n) complex array
+
+    Returns
+    -------
+    crossed : (F,) bool array
+    """
+    z = np.asarray(polygons, dtype=np.complex128)
+    if z.ndim != 2:
+        raise ValueError(f"polygons must have shape (F, n), got {z.shape}")
+    sides = z.shape[1]
+    pairs = [(i, j) for i in range(sides) for j in range(i + 2, sides)
+             if not (i == 0 and j == sides - 1)]
+    if not pairs:
+        return np.zeros(z.shape[0], dtype=bool)
+    first, second = (np.array(v, dtype=np.intp) for v in zip(*pairs, strict=True))
+    a, b = z[:, first], z[:, (first + 1) % sides]
+    c, d = z[:, second], z[:, (second + 1) % sides]
+
+    def side(p: ComplexArray, q: ComplexArray, r: ComplexArray) -> FloatArray:
+        return np.sign(((q - p).conj() * (r - p)).imag)  # of the cross product (q-p) x (r-p)
+
+    meet = (side(a, b, c) * side(a, b, d) <= 0) & (side(c, d, a) * side(c, d, b) <= 0)
+    return meet.any(axis=1)
 
 
 @overload

@@ -90,7 +90,7 @@ import scipy.ndimage as ndi
 from numpy.typing import ArrayLike, NDArray
 
 from retarget._validate import check_integer, is_integer
-from retarget.coordinates import FAMILIES, signed_area
+from retarget.coordinates import FAMILIES, edges_cross, signed_area
 from retarget.images import check_image
 from retarget.invert import _coordinates, _newton, _strictly_convex, reverse_map
 from retarget.mesh import Mesh
@@ -447,30 +447,8 @@ def _overlap_suspects(
                           minlength=count)
     interior = np.abs(regular - 2 * np.pi) <= ANGLE_SUM_TOLERANCE
     winding = interior & (np.abs(at_vertex - 2 * np.pi) > ANGLE_SUM_TOLERANCE)
-    crossed = _crossing_edges(targets)
+    crossed = edges_cross(targets)
     return bad | winding[faces].any(axis=1) | _boxes_meet(targets, crossed)
-
-
-def _crossing_edges(polygons: NDArray[np.complex128]) -> NDArray[np.bool_]:
-    """Polygons two of whose non-adjacent edges cross or touch: (F,) bool.
-
-    Edges ``a -> b`` and ``c -> d`` meet when ``c`` and ``d`` are not strictly on one side
-    of ``a b`` and ``a``, ``b`` not strictly on one side of ``c d`` (collinear overlaps
-    count: a degenerate face is suspected too).
-    """
-    sides = polygons.shape[1]
-    first, second = (np.array(v, dtype=np.intp) for v in zip(*[
-        (i, j) for i in range(sides) for j in range(i + 2, sides)
-        if not (i == 0 and j == sides - 1)], strict=True)) if sides > 3 else (
-            np.zeros(0, np.intp), np.zeros(0, np.intp))
-    a, b = polygons[:, first], polygons[:, (first + 1) % sides]
-    c, d = polygons[:, second], polygons[:, (second + 1) % sides]
-
-    def side(p, q, r):  # sign of the cross product (q - p) x (r - p)
-        return np.sign(((q - p).conj() * (r - p)).imag)
-
-    meet = ((side(a, b, c) * side(a, b, d) <= 0) & (side(c, d, a) * side(c, d, b) <= 0))
-    return meet.any(axis=1)
 
 
 def _boxes_meet(polygons: NDArray[np.complex128], chosen: NDArray[np.bool_]

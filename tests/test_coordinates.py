@@ -7,6 +7,7 @@ from retarget.coordinates import (
     FAMILIES,
     THREE_POINT_EXPONENT,
     barycentric_coordinates,
+    edges_cross,
     gamma_coordinates,
     regular_polygon,
     signed_area,
@@ -211,3 +212,35 @@ def test_gamma_validation():
         gamma_coordinates(regular_polygon(4), [0.1], 3)
     with pytest.raises(ValueError, match="n must be"):
         regular_polygon(2)
+
+
+def test_edges_cross_of_simple_and_twisted_polygons():
+    hexagon = np.exp(2j * np.pi * np.arange(6) / 6)
+    notched = hexagon.copy()
+    notched[0] = 0.2  # reflex but simple
+    twisted = hexagon[[0, 1, 2, 4, 3, 5]]  # edges 2 -> 4 and 3 -> 5 cross
+    np.testing.assert_array_equal(edges_cross(np.array([hexagon, notched, twisted])),
+                                  [False, False, True])
+    np.testing.assert_array_equal(
+        edges_cross(np.array([[0, 1, 1j, 1 + 1j], [0, 1, 1 + 1j, 1j]])), [True, False])
+    assert edges_cross(np.exp(2j * np.pi * np.arange(3) / 3)[None]).tolist() == [False]
+    with pytest.raises(ValueError, match="polygons"):
+        edges_cross(hexagon)
+
+
+def test_a_convex_polygon_s_vertices_cross_in_every_order_but_its_own():
+    # The vertices of a convex polygon in another cyclic order always make two edges cross
+    # (a simple polygon on points in convex position is their convex hull, in order).
+    import itertools
+
+    convex = np.exp(2j * np.pi * (np.arange(5) + 0.1 * np.random.default_rng(3).random(5)) / 5)
+    orders = np.array([(0, *rest) for rest in itertools.permutations(range(1, 5))])
+    crossed = edges_cross(convex[orders])
+    own = np.array([list(o) in ([0, 1, 2, 3, 4], [0, 4, 3, 2, 1]) for o in orders.tolist()])
+    np.testing.assert_array_equal(crossed, ~own)
+    # Star-shaped polygons (vertices in angular order about a point of their kernel: no
+    # angular gap of pi or more) never cross.
+    rng = np.random.default_rng(4)
+    angles = 2 * np.pi * (np.arange(7) + rng.uniform(0, 0.9, (200, 7))) / 7
+    stars = rng.uniform(0.2, 1.0, (200, 7)) * np.exp(1j * angles)
+    assert not edges_cross(stars).any()

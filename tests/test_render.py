@@ -16,7 +16,7 @@ import skimage.data
 
 from retarget import _raster
 from retarget.constraints import sliding_boundary
-from retarget.coordinates import barycentric_coordinates, signed_area
+from retarget.coordinates import barycentric_coordinates, edges_cross, signed_area
 from retarget.invert import smooth_warp
 from retarget.mesh import regular_mesh
 from retarget.pipeline import retarget
@@ -598,7 +598,7 @@ def test_every_face_sharing_a_pixel_is_an_overlap_suspect(name):
     # Strong squeezes of small photos: some hexagons cross two of their edges with their
     # angles still summing to 4 pi, and overlap their neighbours with no vertex winding
     # twice (the angle tests alone missed 11 of the text warp's 18 overlapping faces).
-    from retarget.render import _crossing_edges, _overlap_suspects
+    from retarget.render import _overlap_suspects
 
     photo = cv2.resize(getattr(skimage.data, name)(), (421, 237),
                        interpolation=cv2.INTER_AREA)
@@ -608,7 +608,7 @@ def test_every_face_sharing_a_pixel_is_an_overlap_suspect(name):
     targets = (result.deformed - half)[faces]
     twice = _claimed_twice(targets, *result.image.shape[:2])
     assert twice.size >= 2
-    crossed = _crossing_edges(targets)
+    crossed = edges_cross(targets)
     assert crossed.any() and (signed_area(targets[crossed]) > 0).all()
     suspects = _overlap_suspects(faces, (result.mesh.vertices - half)[faces], targets)
     assert suspects[twice].all()
@@ -619,21 +619,6 @@ def test_every_face_sharing_a_pixel_is_an_overlap_suspect(name):
     for threads in (2, 2, 2, 1):
         again = render(photo, mesh, result.deformed - half, shape, threads=threads)
         np.testing.assert_array_equal(again.source_map, first.source_map)
-
-
-def test_crossing_edges_of_polygons():
-    from retarget.render import _crossing_edges
-
-    hexagon = np.exp(2j * np.pi * np.arange(6) / 6)
-    notched = hexagon.copy()
-    notched[0] = 0.2  # reflex but simple
-    bowtie = np.array([0, 1, 1j, 1 + 1j])
-    twisted = hexagon[[0, 1, 2, 4, 3, 5]]  # edges 2 -> 4 and 3 -> 5 cross
-    found = _crossing_edges(np.array([hexagon, notched, twisted]))
-    np.testing.assert_array_equal(found, [False, False, True])
-    np.testing.assert_array_equal(_crossing_edges(np.array([bowtie, [0, 1, 1 + 1j, 1j]])),
-                                  [True, False])
-    assert _crossing_edges(np.exp(2j * np.pi * np.arange(3) / 3)[None]).tolist() == [False]
 
 
 def test_overlapping_faces_render_the_same_in_every_run():
