@@ -481,7 +481,7 @@ def retarget(
                 # constraints differ, and a solver of its own is made.
                 line_solver if handles is None else None,
                 probe_key=(mesh, cols, rows, edge, out_width, out_height, coordinates,
-                           boundary) if handles is None and line_matrix is None else None),
+                           boundary) if handles is None else None),
         )
     except ValueError as error:
         if handles is None:
@@ -628,9 +628,11 @@ def _refactoring_solve(
     solver : ConformalSolver, optional
         A factorised solver of ``constraints`` to start from.
     probe_key : tuple, optional
-        The geometry (mesh, border) of ``grid`` and ``constraints`` without handles or a
-        line term: the first factorisation skips the condition probe when an earlier job
-        of this geometry probed weights close enough (:func:`_needs_probe`).
+        The geometry (mesh, border) of ``grid`` and ``constraints`` without handles: the
+        first factorisation skips the condition probe when an earlier job of this
+        geometry without a line term probed weights close enough (:func:`_needs_probe`).
+        A line term is PSD: it only stiffens the energy, so the unknowns' response (what
+        the probe reads with one) is at most the energy's alone.
 
     Returns
     -------
@@ -643,13 +645,14 @@ def _refactoring_solve(
         nonlocal solver, first
         matrix = conformal_energy_matrix(grid, coordinates, weights)
         if first is None:
+            probe = _needs_probe(probe_key, weights)
             if solver is None:
-                probe = _needs_probe(probe_key, weights)
                 solver = ConformalSolver(matrix, constraints, extra=line_matrix, probe=probe)
-                if probe:
-                    _remember_probe(probe_key, weights, solver.condition_estimate)
             else:
-                solver.refactor(matrix, extra=line_matrix)
+                solver.refactor(matrix, extra=line_matrix, probe=probe)
+            if probe and line_matrix is None:
+                # With a line term the probe reads the unknowns alone (another estimate).
+                _remember_probe(probe_key, weights, solver.condition_estimate)
             first = weights
         else:
             # Other positive weights of the same energy: singular only if the first was,

@@ -283,7 +283,18 @@ def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
     probes.clear()
     retarget(first, aspect="1:1", crop="none")
     assert probes
-    # Another geometry (size), handles or a line term: probed as before.
+    # A line term only stiffens the energy: a job with one reads the estimate of one
+    # without (skipped), and a job with one alone (its probe reads the unknowns alone)
+    # leaves none.
+    camera = cv2.resize(np.dstack([data.camera()] * 3), (240, 160),
+                        interpolation=cv2.INTER_AREA)
+    probes.clear()
+    lined = retarget(camera, aspect="1:1", crop="none", lines="auto")
+    assert lined.lines.shape[0] > 0 and not probes
+    monkeypatch.setattr(pipeline, "_PROBES", OrderedDict())
+    retarget(camera, aspect="1:1", crop="none", lines="auto")
+    assert probes and not pipeline._PROBES
+    # Another geometry (size) or handles: probed as before.
     for options in ({"aspect": "4:3"}, {"aspect": "1:1", "points": [((60, 60), (50, 60))]}):
         probes.clear()
         retarget(second, crop="none", **options)
