@@ -58,6 +58,7 @@ __all__ = [
     "map_pixel_faces",
     "mean_importance_per_face",
     "parse_importance_method",
+    "reads_image",
     "squeeze_floor",
     "working_image",
     "working_shape",
@@ -201,7 +202,7 @@ def importance_layers(
         raise ValueError("mode='replace' needs a user_map or a protect_mask")
     shape = image.shape[:2]
     protected = np.zeros(shape, dtype=np.float32)
-    if mode == "replace":
+    if not reads_image(weights, mode):
         automatic = np.zeros(shape, dtype=np.float32)
     else:
         automatic, faces = _automatic(image, weights)
@@ -212,6 +213,14 @@ def importance_layers(
         protected = np.maximum(protected, combine_user_map(
             np.zeros(shape, np.float32), protect_mask=protect_mask, mode="replace"))
     return ImportanceLayers(importance=combined, protected=protected)
+
+
+def reads_image(method: str | Mapping[str, float] = "auto",
+                mode: Literal["add", "replace"] = "add") -> bool:
+    """Whether :func:`importance_layers` reads the image's pixels for this method and
+    mode, or only its shape (no cue weighted, or ``mode="replace"``: the user's maps
+    alone). A caller may then skip making the image it would pass."""
+    return mode != "replace" and any(w > 0 for w in _method_weights(method).values())
 
 
 def combine_user_map(

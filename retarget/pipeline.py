@@ -67,6 +67,7 @@ from retarget.importance import (
     importance_layers,
     map_pixel_faces,
     mean_importance_per_face,
+    reads_image,
     squeeze_floor,
     working_image,
     working_shape,
@@ -434,8 +435,13 @@ def retarget(
             contextlib.nullcontext()) as executor:
         pending = executor.submit(geometry) if executor is not None else None
         tic = time.perf_counter()
-        small, _ = working_image(source, map_side)
         use_lines = lines == "auto" and boundary == "sliding"
+        if use_lines or reads_image(importance, importance_mode):
+            small, _ = working_image(source, map_side)
+        else:
+            # Only the map's shape is read (the user's map alone, and every crop
+            # candidate): shrinking a 1 MP window took 2.7-4.2 ms a candidate.
+            small = np.zeros(map_shape, dtype=np.uint8)
         # The line detector (OpenCV, releasing the GIL) runs in the geometry's thread too.
         found_lines = (executor.submit(find_segments, small, line_min_length)
                        if use_lines and executor is not None else None)

@@ -300,3 +300,41 @@ def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
         retarget(second, crop="none", **options)
         retarget(second, crop="none", **options)
         assert len(probes) >= (1 if "points" not in options else 2)
+
+
+def test_the_image_is_shrunk_only_when_its_pixels_are_read(monkeypatch):
+    from retarget import importance, pipeline
+
+    assert importance.reads_image("auto") and importance.reads_image({"edges": 1.0})
+    assert not importance.reads_image("none")
+    assert not importance.reads_image({"edges": 0.0, "faces": 0.0})
+    assert not importance.reads_image("auto", "replace")
+    with pytest.raises(ValueError, match="method"):
+        importance.reads_image("sharpness")
+    shrunk = []
+    original = pipeline.working_image
+
+    def counted(image, max_side):
+        shrunk.append(image.shape)
+        return original(image, max_side)
+
+    monkeypatch.setattr(pipeline, "working_image", counted)
+    photo = cv2.resize(data.coffee(), (300, 200), interpolation=cv2.INTER_AREA)
+    mask = np.zeros((20, 30), np.float32)
+    mask[5:15, 10:20] = 1.0
+    own_map = retarget(photo, aspect="1:1", crop="none", importance="none",
+                       importance_map=mask)
+    assert not shrunk
+    # The same warp as when the image is shrunk and not read.
+    monkeypatch.setattr(pipeline, "reads_image", lambda *args: True)
+    read = retarget(photo, aspect="1:1", crop="none", importance="none", importance_map=mask)
+    assert shrunk
+    np.testing.assert_array_equal(own_map.deformed, read.deformed)
+    np.testing.assert_array_equal(own_map.image, read.image)
+    # A crop candidate is solved on the map it is given: only the photo itself is shrunk.
+    monkeypatch.undo()
+    monkeypatch.setattr(pipeline, "working_image", counted)
+    shrunk.clear()
+    cropped = retarget(cv2.resize(data.chelsea(), (400, 300), interpolation=cv2.INTER_AREA),
+                       aspect="9:16")
+    assert cropped.diagnostics["crop"] > 0 and shrunk == [(300, 400, 3)]
