@@ -80,9 +80,11 @@ def clear_size_caches() -> None:
     """Forget what the library keeps per image size (geometry, assembly plans, symbolic
     factorisations, index maps, condition estimates), so that the next job runs as the
     first of its size would."""
-    from retarget import energy, pipeline, solve
+    from retarget import energy, importance, pipeline, solve
 
     pipeline._shared_geometry.cache_clear()
+    with importance._PIXEL_FACES_LOCK:
+        importance._PIXEL_FACES.clear()
     with energy._PLANS_LOCK:
         energy._PLANS.clear()
     with solve._SYMBOLIC_LOCK:

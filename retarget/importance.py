@@ -20,10 +20,12 @@ megapixel photo thus pays for a quarter-megapixel analysis.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import re
 import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -261,19 +263,45 @@ def map_pixel_faces(mesh, shape: tuple[int, int]) -> NDArray[np.intp]:
 
     Returns
     -------
-    faces : (rows * cols,) int array
+    faces : (rows * cols,) int array, read-only
         Face index per map pixel (row-major), -1 where no face holds it. It depends on the
         geometry only, so it can be computed before the map (see
-        :func:`mean_importance_per_face`).
+        :func:`mean_importance_per_face`). The last few are kept by a digest of the
+        mesh and the shape: locating a 256 x 192 map took 6 ms, paid again by every crop
+        candidate's score (:func:`retarget.pipeline.retarget`) for the map its own solve
+        had located.
     """
     from retarget.mesh import locate
 
     rows, cols = (int(v) for v in shape)
     if rows < 1 or cols < 1:
         raise ValueError(f"shape must be a positive (rows, cols), got {shape!r}")
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.complex128)
+    faces = np.ascontiguousarray(mesh.faces)
+    digest = hashlib.blake2b(vertices, digest_size=16)
+    digest.update(faces)
+    key = (digest.digest(), faces.shape, faces.dtype.str, float(mesh.width),
+           float(mesh.height), rows, cols)
+    with _PIXEL_FACES_LOCK:
+        known = _PIXEL_FACES.get(key)
+        if known is not None:
+            _PIXEL_FACES.move_to_end(key)
+            return known
     x = (np.arange(cols) + 0.5) * (mesh.width / cols)
     y = (np.arange(rows) + 0.5) * (mesh.height / rows)
-    return locate(mesh, (x[None, :] + 1j * y[:, None]).ravel())
+    located = locate(mesh, (x[None, :] + 1j * y[:, None]).ravel())
+    located.flags.writeable = False
+    with _PIXEL_FACES_LOCK:
+        _PIXEL_FACES[key] = located
+        while len(_PIXEL_FACES) > PIXEL_FACES_CACHE_SIZE:
+            _PIXEL_FACES.popitem(last=False)
+    return located
+
+
+#: Located maps :func:`map_pixel_faces` keeps.
+PIXEL_FACES_CACHE_SIZE = 16
+_PIXEL_FACES: OrderedDict[tuple, NDArray[np.intp]] = OrderedDict()
+_PIXEL_FACES_LOCK = threading.Lock()
 
 
 def mean_importance_per_face(mesh, importance: ArrayLike,

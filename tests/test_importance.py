@@ -138,6 +138,38 @@ def test_precomputed_pixel_faces_give_the_same_means():
         map_pixel_faces(mesh, (0, 10))
 
 
+def test_located_maps_are_kept_by_the_mesh_s_contents(monkeypatch):
+    import dataclasses
+
+    from retarget import importance
+    from retarget import mesh as mesh_module
+
+    monkeypatch.setattr(importance, "_PIXEL_FACES", type(importance._PIXEL_FACES)())
+    calls = []
+    original = mesh_module.locate
+
+    def counted(*args):
+        calls.append(1)
+        return original(*args)
+
+    monkeypatch.setattr(mesh_module, "locate", counted)
+    mesh = regular_mesh("hexagon", 300.0, 225.0, 20.0)
+    first = map_pixel_faces(mesh, (90, 120))
+    assert not first.flags.writeable
+    # An equal copy of the mesh finds it; the same array, not located again.
+    copy = dataclasses.replace(mesh, vertices=mesh.vertices.copy())
+    assert map_pixel_faces(copy, (90, 120)) is first and len(calls) == 1
+    # Another shape, or a vertex moved: located anew (as without the cache).
+    assert map_pixel_faces(mesh, (45, 60)).shape == (45 * 60,) and len(calls) == 2
+    moved = mesh.vertices.copy()
+    moved[np.argmin(np.abs(moved - (150 + 112.5j)))] += 4.0
+    shifted = dataclasses.replace(mesh, vertices=moved)
+    other = map_pixel_faces(shifted, (90, 120))
+    assert len(calls) == 3
+    centres = ((np.arange(120) + 0.5) * 2.5)[None, :] + 1j * ((np.arange(90) + 0.5) * 2.5)[:, None]
+    np.testing.assert_array_equal(other, original(shifted, centres.ravel()))
+
+
 def test_face_weights():
     w = face_weights(np.array([0.0, 0.5, 1.0, 2.0]), floor=0.1, gamma=2.0)
     np.testing.assert_allclose(w, [0.1, 0.1 + 0.9 * 0.25, 1.0, 1.0])
