@@ -86,7 +86,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-import scipy.ndimage as ndi
 from numpy.typing import ArrayLike, NDArray
 
 from retarget._validate import check_integer, is_integer
@@ -969,6 +968,10 @@ def _nearest_by_transform(
 ) -> NDArray[np.intp]:
     """The nearest covered pixel of each of ``holes`` (flat indices), by distance
     transforms of windows or of the whole map (:func:`_nearest_covered`)."""
+    # Imported here: scipy.ndimage took 0.23 s to import (it parses its docstrings), a
+    # fifth of a batch's fixed cost, for holes the rings above rarely leave.
+    import scipy.ndimage as ndi
+
     rows, cols = covered.shape
     tile_cols = -(-cols // HOLE_TILE)
     tiles, tile_of_hole = np.unique(
