@@ -164,8 +164,9 @@ class RetargetResult:
         importance is computed, so ``total`` is less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``overlapping_faces`` (count of faces of positive
-        area that intersect themselves or wind around a vertex: folds the stiffening
-        does not count, see :class:`retarget.render.RenderResult`), ``uncovered_pixels``,
+        area that may overlap others: they intersect themselves, wind around a vertex or
+        lie beside a face whose edges cross; folds the stiffening does not count, see
+        :class:`retarget.render.RenderResult`), ``uncovered_pixels``,
         ``inverted_points``, ``not_converged``, ``mean_iterations``, ``max_iterations``,
         ``stiffening_rounds``,
         ``floor`` (the weight floor used), ``crop`` (the fraction of the squeezed axis

@@ -160,8 +160,9 @@ class RenderResult:
     overlapping_faces : (m,) int array
         Faces of positive signed area that may overlap others: a fold the signed area
         does not show (the face intersects itself, or the faces around one of its
-        vertices wind twice). They are rendered, after the rest: where two faces claim
-        a pixel the later one takes it, the same in every run.
+        vertices wind twice), and the faces whose bounding boxes meet a face whose edges
+        cross. They are rendered, after the rest: where two faces claim a pixel the
+        later one takes it, the same in every run.
     """
 
     image: NDArray
