@@ -83,16 +83,12 @@ def clear_size_caches() -> None:
     from retarget import energy, importance, pipeline, solve
 
     pipeline._shared_geometry.cache_clear()
-    with importance._PIXEL_FACES_LOCK:
-        importance._PIXEL_FACES.clear()
-    with energy._PLANS_LOCK:
-        energy._PLANS.clear()
+    importance._PIXEL_FACES.clear()
+    energy._PLANS.clear()
     with solve._SYMBOLIC_LOCK:
         solve._SYMBOLIC.clear()
-    with solve._BLOCKS_LOCK:
-        solve._BLOCKS.clear()
-    with pipeline._PROBES_LOCK:
-        pipeline._PROBES.clear()
+    solve._BLOCKS.clear()
+    pipeline._PROBES.clear()
 
 
 def time_case(image: np.ndarray, aspect: str, runs: int, crop: str,

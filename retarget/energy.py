@@ -29,13 +29,12 @@ its sort and duplicate sums.
 from __future__ import annotations
 
 import hashlib
-import threading
-from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._lru import LockedLRU
 from retarget.element import conformal_matrix
 from retarget.mesh import Mesh
 
@@ -204,8 +203,7 @@ def _element_entry_coordinates(
     return rows, cols
 
 
-_PLANS: OrderedDict[tuple, _AssemblyPlan] = OrderedDict()
-_PLANS_LOCK = threading.Lock()
+_PLANS: LockedLRU[_AssemblyPlan] = LockedLRU(ASSEMBLY_CACHE_SIZE)
 
 
 def _assembly_plan(mesh: Mesh, coordinates: str) -> _AssemblyPlan:
@@ -216,17 +214,10 @@ def _assembly_plan(mesh: Mesh, coordinates: str) -> _AssemblyPlan:
     count = int(mesh.vertices.shape[0])
     digest = hashlib.blake2b(faces, digest_size=16).digest()
     key = (digest, faces.shape, faces.dtype.str, count, coordinates)
-    with _PLANS_LOCK:
-        plan = _PLANS.get(key)
-        if plan is not None:
-            _PLANS.move_to_end(key)
-            return plan
-    # Made outside the lock: two threads may both make it; either copy is right.
-    plan = _AssemblyPlan(faces, count, conformal_matrix(mesh.sides, coordinates))
-    with _PLANS_LOCK:
-        _PLANS[key] = plan
-        while len(_PLANS) > ASSEMBLY_CACHE_SIZE:
-            _PLANS.popitem(last=False)
+    plan = _PLANS.get(key)
+    if plan is None:
+        plan = _AssemblyPlan(faces, count, conformal_matrix(mesh.sides, coordinates))
+        _PLANS.put(key, plan)
     return plan
 
 

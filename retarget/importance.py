@@ -25,7 +25,6 @@ import math
 import os
 import re
 import threading
-from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -34,6 +33,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._lru import LockedLRU
 from retarget._validate import check_integer
 from retarget.images import check_image
 
@@ -282,26 +282,20 @@ def map_pixel_faces(mesh, shape: tuple[int, int]) -> NDArray[np.intp]:
     digest.update(faces)
     key = (digest.digest(), faces.shape, faces.dtype.str, float(mesh.width),
            float(mesh.height), rows, cols)
-    with _PIXEL_FACES_LOCK:
-        known = _PIXEL_FACES.get(key)
-        if known is not None:
-            _PIXEL_FACES.move_to_end(key)
-            return known
+    known = _PIXEL_FACES.get(key)
+    if known is not None:
+        return known
     x = (np.arange(cols) + 0.5) * (mesh.width / cols)
     y = (np.arange(rows) + 0.5) * (mesh.height / rows)
     located = locate(mesh, (x[None, :] + 1j * y[:, None]).ravel())
     located.flags.writeable = False
-    with _PIXEL_FACES_LOCK:
-        _PIXEL_FACES[key] = located
-        while len(_PIXEL_FACES) > PIXEL_FACES_CACHE_SIZE:
-            _PIXEL_FACES.popitem(last=False)
+    _PIXEL_FACES.put(key, located)
     return located
 
 
 #: Located maps :func:`map_pixel_faces` keeps.
 PIXEL_FACES_CACHE_SIZE = 16
-_PIXEL_FACES: OrderedDict[tuple, NDArray[np.intp]] = OrderedDict()
-_PIXEL_FACES_LOCK = threading.Lock()
+_PIXEL_FACES: LockedLRU[NDArray[np.intp]] = LockedLRU(PIXEL_FACES_CACHE_SIZE)
 
 
 def mean_importance_per_face(mesh, importance: ArrayLike,

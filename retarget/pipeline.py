@@ -25,9 +25,7 @@ import dataclasses
 import functools
 import math
 import re
-import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -37,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._lru import LockedLRU
 from retarget._validate import check_integer, is_integer
 from retarget.constraints import (
     Constraints,
@@ -673,8 +672,7 @@ def _refactoring_solve(
     return solve
 
 
-_PROBES: OrderedDict[tuple, tuple[NDArray[np.float64], float]] = OrderedDict()
-_PROBES_LOCK = threading.Lock()
+_PROBES: LockedLRU[tuple[NDArray[np.float64], float]] = LockedLRU(GEOMETRY_CACHE_SIZE)
 
 
 def _needs_probe(key: tuple | None, weights: NDArray[np.float64]) -> bool:
@@ -686,12 +684,7 @@ def _needs_probe(key: tuple | None, weights: NDArray[np.float64]) -> bool:
     worse (the argument of the fold-over rounds' :data:`REWEIGHT_PROBE_SPREAD`). The
     probe took 1.6 ms of a 1 MP job; every job of a batch or the service has the
     geometry of the first of its size."""
-    if key is None:
-        return True
-    with _PROBES_LOCK:
-        known = _PROBES.get(key)
-        if known is not None:
-            _PROBES.move_to_end(key)
+    known = None if key is None else _PROBES.get(key)
     if known is None or known[0].shape != weights.shape:
         return True
     ratio = weights / known[0]
@@ -701,12 +694,8 @@ def _needs_probe(key: tuple | None, weights: NDArray[np.float64]) -> bool:
 def _remember_probe(key: tuple | None, weights: NDArray[np.float64],
                     condition: float | None) -> None:
     """Keep a probed job's weights and condition estimate for :func:`_needs_probe`."""
-    if key is None or condition is None:
-        return
-    with _PROBES_LOCK:
-        _PROBES[key] = (weights.copy(), condition)
-        while len(_PROBES) > GEOMETRY_CACHE_SIZE:
-            _PROBES.popitem(last=False)
+    if key is not None and condition is not None:
+        _PROBES.put(key, (weights.copy(), condition))
 
 
 def _solve_without_foldovers(

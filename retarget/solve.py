@@ -73,6 +73,7 @@ import scipy.sparse.linalg as spla
 from cvxopt import cholmod
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._lru import LockedLRU
 from retarget.constraints import Constraints
 from retarget.energy import conformal_energy_matrix
 from retarget.mesh import Mesh
@@ -937,13 +938,13 @@ class _QuasiDefiniteLDL:
             return
         if scale is None:
             growth = _condition_probe(self.solve, n + rows, np.float64)
-            limit = CONDITION_LIMIT / self.system_norm
+            norm = self.system_norm
         else:
             growth = _condition_probe(self.solve, n + rows, np.float64, n)
-            limit = CONDITION_LIMIT / self._kkt_norm(scale)
-        if growth > limit:
+            norm = self._kkt_norm(scale)
+        if growth > CONDITION_LIMIT / norm:
             raise _vanishing_pivot()
-        self.condition = growth / limit * CONDITION_LIMIT
+        self.condition = growth * norm
 
     def _kkt_norm(self, q_norm: float) -> float:
         """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``."""
@@ -1236,8 +1237,8 @@ def _kkt_matrix(
     return coo.tocsr().tocsc()
 
 
-_ORDERINGS: OrderedDict[bytes, tuple[NDArray[np.intp], NDArray[np.intp]]] = OrderedDict()
-_ORDERINGS_LOCK = threading.Lock()
+_ORDERINGS: LockedLRU[tuple[NDArray[np.intp], NDArray[np.intp]]] = LockedLRU(
+    ORDERING_CACHE_SIZE)
 
 
 def _pattern_key(*matrices: sp.csc_matrix | sp.csr_matrix) -> bytes:
@@ -1252,11 +1253,7 @@ def _pattern_key(*matrices: sp.csc_matrix | sp.csr_matrix) -> bytes:
 
 def _cached_ordering(key: bytes) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
     """``(order, position)`` of an earlier system with this pattern key, or None."""
-    with _ORDERINGS_LOCK:
-        known = _ORDERINGS.get(key)
-        if known is not None:
-            _ORDERINGS.move_to_end(key)
-        return known
+    return _ORDERINGS.get(key)
 
 
 def _remember_ordering(key: bytes, perm_c: NDArray) -> None:
@@ -1265,10 +1262,7 @@ def _remember_ordering(key: bytes, perm_c: NDArray) -> None:
     position = np.asarray(perm_c, dtype=np.intp).copy()
     order = np.empty(position.size, dtype=np.intp)
     order[position] = np.arange(position.size)
-    with _ORDERINGS_LOCK:
-        _ORDERINGS[key] = (order, position)
-        while len(_ORDERINGS) > ORDERING_CACHE_SIZE:
-            _ORDERINGS.popitem(last=False)
+    _ORDERINGS.put(key, (order, position))
 
 
 def _check_matrix(
@@ -1308,8 +1302,7 @@ def _check_hermitian(matrix: sp.csr_matrix, known: _QuadraticBlocks | None = Non
         raise ValueError("matrix must be Hermitian")
 
 
-_BLOCKS: OrderedDict[bytes, _QuadraticBlocks] = OrderedDict()
-_BLOCKS_LOCK = threading.Lock()
+_BLOCKS: LockedLRU[_QuadraticBlocks] = LockedLRU(ORDERING_CACHE_SIZE)
 
 
 def _shared_blocks(matrix: sp.csr_matrix, extra: sp.csr_matrix | None,
@@ -1324,16 +1317,10 @@ def _shared_blocks(matrix: sp.csr_matrix, extra: sp.csr_matrix | None,
     key = _pattern_key(matrix) + hashlib.blake2b(
         np.ascontiguousarray(fixed, dtype=np.int64), digest_size=16).digest() + bytes(
         [is_complex])
-    with _BLOCKS_LOCK:
-        blocks = _BLOCKS.get(key)
-        if blocks is not None:
-            _BLOCKS.move_to_end(key)
-            return blocks
-    blocks = _QuadraticBlocks(matrix, None, fixed, is_complex)
-    with _BLOCKS_LOCK:
-        _BLOCKS[key] = blocks
-        while len(_BLOCKS) > ORDERING_CACHE_SIZE:
-            _BLOCKS.popitem(last=False)
+    blocks = _BLOCKS.get(key)
+    if blocks is None:
+        blocks = _QuadraticBlocks(matrix, None, fixed, is_complex)
+        _BLOCKS.put(key, blocks)
     return blocks
 
 

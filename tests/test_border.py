@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from retarget._lru import LockedLRU
 from retarget.constraints import (
     BORDER_INTERVALS_PER_CHORD,
     combine_constraints,
@@ -183,7 +184,7 @@ def test_reused_ordering_gives_the_same_solution(monkeypatch):
     """A second system of the same pattern reuses the first one's fill-reducing ordering."""
     import retarget.solve as solve_module
 
-    monkeypatch.setattr(solve_module, "_ORDERINGS", type(solve_module._ORDERINGS)())
+    monkeypatch.setattr(solve_module, "_ORDERINGS", LockedLRU(solve_module.ORDERING_CACHE_SIZE))
     mesh = regular_mesh("hexagon", WIDTH, HEIGHT, 9.0)
     constraints = sliding_border(mesh, *TARGET)
     # The SuperLU path's ordering cache (real problems default to LDL^T, test_solve.py).
@@ -193,7 +194,7 @@ def test_reused_ordering_gives_the_same_solution(monkeypatch):
     matrix = conformal_energy_matrix(mesh, "mean_value", weights_for(mesh, seed=7))
     reused = ConformalSolver(matrix, constraints, method="lu")
     assert reused._core._order is not None  # other values, same pattern
-    monkeypatch.setattr(solve_module, "_ORDERINGS", type(solve_module._ORDERINGS)())
+    monkeypatch.setattr(solve_module, "_ORDERINGS", LockedLRU(solve_module.ORDERING_CACHE_SIZE))
     fresh = ConformalSolver(matrix, constraints, method="lu")
     assert fresh._core._order is None
     expected = fresh.solve()
@@ -207,7 +208,7 @@ def test_reused_ordering_gives_the_same_solution(monkeypatch):
     centres = mesh.vertices[mesh.faces[[3, 30, 60]]].mean(axis=1)
     points = point_constraints(mesh, centres, centres * 1.1)
     matrix = conformal_energy_matrix(mesh, "mean_value", weights_for(mesh))
-    monkeypatch.setattr(solve_module, "_ORDERINGS", type(solve_module._ORDERINGS)())
+    monkeypatch.setattr(solve_module, "_ORDERINGS", LockedLRU(solve_module.ORDERING_CACHE_SIZE))
     fresh = ConformalSolver(matrix, points)
     reused = ConformalSolver(matrix, points)
     assert fresh._core._order is None and reused._core._order is not None

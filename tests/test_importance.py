@@ -6,6 +6,7 @@ import pytest
 from skimage import data
 
 from retarget import importance
+from retarget._lru import LockedLRU
 from retarget.importance import (
     IMPORTANCE_METHODS,
     face_weights,
@@ -144,7 +145,7 @@ def test_located_maps_are_kept_by_the_mesh_s_contents(monkeypatch):
     from retarget import importance
     from retarget import mesh as mesh_module
 
-    monkeypatch.setattr(importance, "_PIXEL_FACES", type(importance._PIXEL_FACES)())
+    monkeypatch.setattr(importance, "_PIXEL_FACES", LockedLRU(importance.PIXEL_FACES_CACHE_SIZE))
     calls = []
     original = mesh_module.locate
 

@@ -252,9 +252,8 @@ def test_cached_geometry_is_a_fresh_computation_and_not_shared():
 
 
 def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
-    from collections import OrderedDict
-
     from retarget import pipeline, solve
+    from retarget._lru import LockedLRU
 
     probes = []
     original = solve._condition_probe
@@ -264,7 +263,7 @@ def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
         return original(*args, **kwargs)
 
     monkeypatch.setattr(solve, "_condition_probe", counted)
-    monkeypatch.setattr(pipeline, "_PROBES", OrderedDict())
+    monkeypatch.setattr(pipeline, "_PROBES", LockedLRU(pipeline.GEOMETRY_CACHE_SIZE))
     first = cv2.resize(data.coffee(), (240, 160), interpolation=cv2.INTER_AREA)
     second = cv2.resize(data.chelsea(), (240, 160), interpolation=cv2.INTER_AREA)
     retarget(first, aspect="1:1", crop="none")
@@ -273,13 +272,13 @@ def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
     skipped = retarget(second, aspect="1:1", crop="none")
     assert not probes and skipped.diagnostics["stiffening_rounds"] == 0
     # The probe only reads the factorisation: a job that runs it gives the same map.
-    monkeypatch.setattr(pipeline, "_PROBES", OrderedDict())
+    monkeypatch.setattr(pipeline, "_PROBES", LockedLRU(pipeline.GEOMETRY_CACHE_SIZE))
     probed = retarget(second, aspect="1:1", crop="none")
     assert probes
     np.testing.assert_array_equal(skipped.deformed, probed.deformed)
     # An estimate whose spread of weights could reach the limit: probed again.
     (key, (weights, _)), = pipeline._PROBES.items()
-    pipeline._PROBES[key] = (weights, solve.CONDITION_LIMIT / 2)
+    pipeline._PROBES.put(key, (weights, solve.CONDITION_LIMIT / 2))
     probes.clear()
     retarget(first, aspect="1:1", crop="none")
     assert probes
@@ -291,7 +290,7 @@ def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
     probes.clear()
     lined = retarget(camera, aspect="1:1", crop="none", lines="auto")
     assert lined.lines.shape[0] > 0 and not probes
-    monkeypatch.setattr(pipeline, "_PROBES", OrderedDict())
+    monkeypatch.setattr(pipeline, "_PROBES", LockedLRU(pipeline.GEOMETRY_CACHE_SIZE))
     retarget(camera, aspect="1:1", crop="none", lines="auto")
     assert probes and not pipeline._PROBES
     # Another geometry (size) or handles: probed as before.

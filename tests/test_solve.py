@@ -956,9 +956,8 @@ def test_the_symbolic_pattern_holds_q_and_the_gram_matrix_on_both_paths():
 
 
 def test_solvers_of_one_pattern_share_their_index_maps_and_still_check(monkeypatch):
-    from collections import OrderedDict
-
     from retarget import solve
+    from retarget._lru import LockedLRU
 
     mesh, problems = real_problems("hexagon")
     constraints = problems["border and points"]
@@ -967,7 +966,7 @@ def test_solvers_of_one_pattern_share_their_index_maps_and_still_check(monkeypat
     matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 91))
     shared = ConformalSolver(matrix, constraints)
     assert shared._blocks is first._blocks
-    monkeypatch.setattr(solve, "_BLOCKS", OrderedDict())
+    monkeypatch.setattr(solve, "_BLOCKS", LockedLRU(solve.ORDERING_CACHE_SIZE))
     own = ConformalSolver(matrix, constraints)
     assert own._blocks is not first._blocks
     np.testing.assert_array_equal(shared.solve(), own.solve())
