@@ -442,3 +442,34 @@ def test_ctrl_c_stops_cleanly(tmp_path: Path, photos: dict[str, Path], jobs: int
     records = read_report(report)
     assert {r["status"] for r in records} == {"ok"}
     assert sorted(Path(r["output"]).name for r in records) == [p.name for p in written]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_ctrl_c_while_an_image_is_reported_keeps_its_report_line(
+        tmp_path: Path, photos: dict[str, Path], monkeypatch: pytest.MonkeyPatch, jobs: int):
+    """A Ctrl-C after an output is written but before its record reaches the report (the
+    gap behind a lost line in ``test_ctrl_c_stops_cleanly``) waits for the record."""
+    import os
+
+    from retarget.cli import batch
+
+    folder, out, report = tmp_path / "many", tmp_path / "out", tmp_path / "r.jsonl"
+    folder.mkdir()
+    for index in range(3):
+        shutil.copy(photos["coffee"], folder / f"img{index}.jpg")
+    original = batch.Reporter.finish
+
+    def finish_after_a_ctrl_c(self: batch.Reporter, record: dict) -> None:
+        if record["status"] == "ok":
+            os.kill(os.getpid(), signal.SIGINT)  # handled at the next bytecode, right here
+        original(self, record)
+
+    monkeypatch.setattr(batch.Reporter, "finish", finish_after_a_ctrl_c)
+    code = main(["batch", str(folder), "--out-dir", str(out), "--aspect", "16:9",
+                 "--jobs", str(jobs), "--report", str(report), "--quiet"])
+    assert code == 130
+    written = sorted(p.name for p in out.iterdir())
+    assert leftovers(out) == []
+    if jobs == 1:
+        assert written == ["img0.jpg"]  # the first image, then the deferred Ctrl-C
+    assert written and sorted(Path(r["output"]).name for r in read_report(report)) == written

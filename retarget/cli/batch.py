@@ -64,6 +64,7 @@ from retarget.cli.job import (
     is_committing,
     load_mask,
     prepare_worker,
+    reported,
     run_task,
 )
 from retarget.cli.options import (
@@ -359,9 +360,11 @@ def _run_here(tasks: Iterable[Task], run: Run) -> bool:
     previous_handler = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     previous = cv2.getNumThreads()
     cv2.setNumThreads(1)
+    reported()  # no mark left by an earlier batch of this process defers the first image
     try:
         for task in tasks:
             run.finish(run_task(task, run.options, threads=1, debug=run.debug))
+            reported()  # a Ctrl-C from the commit until here was deferred
             if deferred:
                 raise KeyboardInterrupt
     finally:
@@ -478,14 +481,15 @@ def _drive(tasks: Iterable[Task], submit: Callable[[Task], Future], jobs: int,
             task = queue.popleft()
             pending[submit(task)] = task
         finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-        for future in finished:
-            task = pending.pop(future)
-            try:
-                record = future.result()
-            except BrokenProcessPool:
-                broken.append(task)
-                continue
-            finish(record)
+        with _deferred_sigint():  # a record taken from its future is reported before Ctrl-C
+            for future in finished:
+                task = pending.pop(future)
+                try:
+                    record = future.result()
+                except BrokenProcessPool:
+                    broken.append(task)
+                    continue
+                finish(record)
         if broken and not pending:
             break
     return broken, list(queue)
@@ -575,7 +579,8 @@ def _worker_task(task: Task, options: RetargetOptions, debug: bool) -> dict[str,
     try:
         return run_task(task, options, threads=1, debug=debug)
     finally:
-        _RUNNING = False
+        _RUNNING = False  # SIGTERM is ignored from here on: the record goes to the parent
+        reported()
 
 
 @contextlib.contextmanager
@@ -595,11 +600,13 @@ def _environment(values: dict[str, str]) -> Iterator[None]:
 
 @contextlib.contextmanager
 def _deferred_sigint() -> Iterator[None]:
-    """Hold Ctrl-C during a submission (which may spawn a worker), then deliver it.
+    """Hold Ctrl-C during a submission or while records are reported, then deliver it.
 
-    SIGINT is blocked in this thread meanwhile, so a worker spawned now inherits the
-    blocked signal: a Ctrl-C at the terminal, sent to the whole process group, reaches
-    only this process, which stops the workers itself.
+    A submission may spawn a worker: SIGINT is blocked in this thread meanwhile, so the
+    worker inherits the blocked signal, and a Ctrl-C at the terminal, sent to the whole
+    process group, reaches only this process, which stops the workers itself. Blocking
+    alone would not hold it: the kernel hands a process's signal to another thread (the
+    pool's), and Python runs the handler in this one; the handler is swapped too.
     """
     if threading.current_thread() is not threading.main_thread():
         yield

@@ -34,6 +34,7 @@ __all__ = [
     "is_committing",
     "load_mask",
     "prepare_worker",
+    "reported",
     "retarget_remote",
     "run_local",
     "run_task",
@@ -116,18 +117,30 @@ _committing = False
 @contextlib.contextmanager
 def committing() -> Iterator[None]:
     """Mark the end of a task (writing its output, making its record) as not to be
-    interrupted: the batch's signal handlers defer a cancellation meanwhile, so that an
-    output on disk always has its report line."""
+    interrupted, until the caller calls :func:`reported`.
+
+    The batch's signal handlers defer a cancellation meanwhile, so that an output on disk
+    always has its report line. The mark outlives the block because the record still has
+    to travel from :func:`run_task` to the report; an exception inside the block clears it
+    (nothing was committed).
+    """
     global _committing
     _committing = True
     try:
         yield
-    finally:
+    except BaseException:
         _committing = False
+        raise
+
+
+def reported() -> None:
+    """End the mark of :func:`committing`: the task's record has been handed on."""
+    global _committing
+    _committing = False
 
 
 def is_committing() -> bool:
-    """Whether this process is inside :func:`committing`."""
+    """Whether this process has a committed output whose record is not yet handed on."""
     return _committing
 
 
