@@ -1,7 +1,7 @@
 """retarget against its peers on the same photos and targets, in process and whole-process.
 
-    python bench/peers.py [--runs 3] [--seam-runs 1] [--copies 4] [--format jpg]
-                          [--no-seam] [--no-magick]
+    python bench/peers.py [--runs 3] [--seam-runs 1] [--copies 4] [--steady 3]
+                          [--format jpg] [--no-seam] [--no-magick]
 
 Cases: those of bench/pipeline.py (4:3 -> 1:1, 16:9 -> 1:1, 1:1 -> 16:9, 4:3 -> 9:16),
 each on photos of skimage.data resized to about 1 megapixel.
@@ -13,10 +13,13 @@ each on photos of skimage.data resized to about 1 megapixel.
   (``--copies`` copies of each photo, JPEG quality 95 or PNG, written in that format)
   against ImageMagick ``convert IN -liquid-rescale WxH! OUT`` (liblqr), two processes at
   a time over the same files; wall time per case, process start, decoding and encoding
-  included. Also ``retarget batch`` over one image, the batch's fixed cost (interpreter,
-  imports, worker start and warm-up), and the ratio with that cost taken off ours.
-  Target: retarget at least 15x faster. Skipped with a message when ImageMagick (with the
-  lqr delegate) is missing: ``apt-get install imagemagick``.
+  included. Also ``retarget batch`` over one image (the batch's fixed cost: interpreter,
+  imports, warm-up) and the steady rate: a second batch of ``--steady`` times as many
+  files, whose extra seconds over the first, per extra file, are our wall seconds per
+  image once the workers run (process and worker start cancel out), against
+  ImageMagick's wall seconds per image. Target: retarget at least 15x faster. Skipped
+  with a message when ImageMagick (with the lqr delegate) is missing: ``apt-get install
+  imagemagick``.
 """
 
 from __future__ import annotations
@@ -112,20 +115,26 @@ def batch_seconds(inputs: pathlib.Path, out: pathlib.Path, aspect: str) -> float
 
 
 def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: str,
-                  magick: list[str] | None, suffix: str) -> tuple[float, float, float | None]:
-    """Wall seconds of ``retarget batch --jobs 2`` over one image and over all, and of
-    ImageMagick over all, 2 at a time."""
-    inputs, single = folder / "in", folder / "one"
-    inputs.mkdir()
-    single.mkdir()
+                  magick: list[str] | None, suffix: str, steady: int
+                  ) -> tuple[float, float, float, float | None]:
+    """Wall seconds of ``retarget batch --jobs 2`` over one image and over all, our steady
+    wall seconds per image (from a batch of ``steady`` copies of all), and ImageMagick's
+    wall seconds over all, 2 at a time."""
+    inputs, single, many = folder / "in", folder / "one", folder / "many"
+    for path in (inputs, single, many):
+        path.mkdir()
     for name, image in images.items():
         cv2.imwrite(str(inputs / f"{name}.{suffix}"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
                     [cv2.IMWRITE_JPEG_QUALITY, 95])
+        for copy in range(steady):
+            shutil.copy(inputs / f"{name}.{suffix}", many / f"{name}-{copy}.{suffix}")
     shutil.copy(inputs / f"{next(iter(images))}.{suffix}", single)
     fixed = batch_seconds(single, folder / "ours-one", aspect)
     ours = batch_seconds(inputs, folder / "ours", aspect)
+    more = batch_seconds(many, folder / "ours-many", aspect)
+    per_image = max(more - ours, 1e-9) / max((steady - 1) * len(images), 1)
     if magick is None:
-        return fixed, ours, None
+        return fixed, ours, per_image, None
     (folder / "magick").mkdir()
 
     def rescale(name: str) -> None:
@@ -138,7 +147,7 @@ def whole_process(folder: pathlib.Path, images: dict[str, np.ndarray], aspect: s
     tic = time.perf_counter()
     with ThreadPoolExecutor(JOBS) as pool:
         list(pool.map(rescale, images))
-    return fixed, ours, time.perf_counter() - tic
+    return fixed, ours, per_image, time.perf_counter() - tic
 
 
 def main() -> None:
@@ -153,9 +162,13 @@ def main() -> None:
     parser.add_argument("--no-magick", action="store_true", help="skip ImageMagick")
     parser.add_argument("--copies", type=int, default=4,
                         help="copies of each photo in the whole-process batches")
+    parser.add_argument("--steady", type=int, default=3,
+                        help="the steady-rate batch holds this many times the files (>= 2)")
     parser.add_argument("--format", choices=("jpg", "png"), default="jpg",
                         help="file format of the whole-process batches")
     args = parser.parse_args()
+    if args.steady < 2:
+        parser.error(f"--steady must be at least 2, got {args.steady}")
     seam = not args.no_seam
     if seam:
         try:
@@ -173,9 +186,12 @@ def main() -> None:
           f"{args.runs} retarget / {args.seam_runs} seam-carving runs each; whole process: "
           f"one batch of {len(PHOTOS) * args.copies} {args.format} files per case, {JOBS} "
           "processes "
-          "each side; 'fixed': retarget batch over one image")
+          "each side; 'fixed': retarget batch over one image; 'per image': our steady wall "
+          f"seconds per image (a batch of {args.steady}x the files), against ImageMagick's "
+          "wall seconds per image in 'steady'")
     print(f"{'case':<14}{'retarget':>10}{'seam-carving':>14}{'faster':>9}"
-          f"{'fixed':>9}{'batch':>9}{'ImageMagick':>13}{'faster':>9}{'w/o fixed':>11}")
+          f"{'fixed':>9}{'batch':>9}{'ImageMagick':>13}{'faster':>9}{'per image':>11}"
+          f"{'steady':>8}")
     with tempfile.TemporaryDirectory() as scratch:
         for index, (case, ratio, aspect) in enumerate(CASES):
             width, height = source_size(1.0e6, ratio)
@@ -186,14 +202,13 @@ def main() -> None:
             folder.mkdir()
             copies = {f"{name}-{k}": image for name, image in images.items()
                       for k in range(args.copies)}
-            fixed, batch, lqr = whole_process(folder, copies, aspect, magick, args.format)
+            fixed, batch, per_image, lqr = whole_process(folder, copies, aspect, magick,
+                                                         args.format, args.steady)
             seam_text = (f"{theirs:13.2f}s{theirs / ours:8.0f}x" if theirs is not None
                          else f"{'-':>14}{'-':>9}")
-            # Without the fixed cost: our marginal seconds per image after the first.
-            count = len(copies)
-            marginal = max(batch - fixed, 1e-9) / max(count - 1, 1)
-            lqr_text = (f"{lqr:12.2f}s{lqr / batch:8.1f}x{lqr / count / marginal:10.1f}x"
-                        if lqr is not None else f"{'-':>13}{'-':>9}{'-':>11}")
+            lqr_text = (f"{lqr:12.2f}s{lqr / batch:8.1f}x{per_image * 1e3:9.1f}ms"
+                        f"{lqr / len(copies) / per_image:7.1f}x" if lqr is not None
+                        else f"{'-':>13}{'-':>9}{per_image * 1e3:9.1f}ms{'-':>8}")
             print(f"{case:<14}{ours * 1e3:8.1f}ms{seam_text}{fixed:8.2f}s{batch:8.2f}s"
                   f"{lqr_text}", flush=True)
 

@@ -7,6 +7,8 @@ module (``energy``, ``render``) are not re-exported here, so that ``retarget.ene
 """
 
 import os as _os
+from importlib import import_module as _import_module
+from importlib.util import find_spec as _find_spec
 
 # The renderer's numba kernels (OpenMP threads) and OpenCV (its own pthread pool) take
 # turns on the same cores. OpenMP's default of spinning after a parallel region keeps
@@ -15,36 +17,66 @@ import os as _os
 # when numba first loads it, at the first render, after this import.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from retarget.constraints import (
-    Constraints,
-    fixed_boundary,
-    point_constraints,
-    sliding_boundary,
-    stretched_boundary,
-    vertex_constraints,
-)
-from retarget.coordinates import (
-    FAMILIES,
-    barycentric_coordinates,
-    gamma_coordinates,
-    regular_polygon,
-    signed_area,
-)
-from retarget.element import (
-    conformal_matrix,
-    deform_polygon,
-    polygon_conformal_matrix,
-    spectral_matrix,
-    spectrum,
-)
-from retarget.energy import conformal_energy_matrix, face_distortion
-from retarget.importance import face_weights, importance_map
-from retarget.interactive import Retargeter
-from retarget.invert import InversionResult, invert_barycentric
-from retarget.mesh import MESH_KINDS, Mesh, locate, mesh_with_vertex_count, regular_mesh
-from retarget.pipeline import RetargetResult, retarget
-from retarget.render import RenderResult, draw_mesh
-from retarget.solve import ConformalSolver, solve_conformal
+#: Where each public name lives; imported on first use (PEP 562), as scikit-image does,
+#: so that ``import retarget.cli`` (a batch's parent process, the service's settings)
+#: does not pay for scipy and the whole library before it needs them.
+_LOCATIONS = {
+    "Constraints": "constraints",
+    "fixed_boundary": "constraints",
+    "point_constraints": "constraints",
+    "sliding_boundary": "constraints",
+    "stretched_boundary": "constraints",
+    "vertex_constraints": "constraints",
+    "FAMILIES": "coordinates",
+    "barycentric_coordinates": "coordinates",
+    "gamma_coordinates": "coordinates",
+    "regular_polygon": "coordinates",
+    "signed_area": "coordinates",
+    "conformal_matrix": "element",
+    "deform_polygon": "element",
+    "polygon_conformal_matrix": "element",
+    "spectral_matrix": "element",
+    "spectrum": "element",
+    "conformal_energy_matrix": "energy",
+    "face_distortion": "energy",
+    "face_weights": "importance",
+    "importance_map": "importance",
+    "Retargeter": "interactive",
+    "InversionResult": "invert",
+    "invert_barycentric": "invert",
+    "MESH_KINDS": "mesh",
+    "Mesh": "mesh",
+    "locate": "mesh",
+    "mesh_with_vertex_count": "mesh",
+    "regular_mesh": "mesh",
+    "RetargetResult": "pipeline",
+    "retarget": "pipeline",
+    "RenderResult": "render",
+    "draw_mesh": "render",
+    "ConformalSolver": "solve",
+    "solve_conformal": "solve",
+}
+
+
+def __getattr__(name: str) -> object:
+    """Import a public name, or a submodule (``retarget.render``), on first use."""
+    module = _LOCATIONS.get(name)
+    if module is None:
+        if name.startswith("_") or not _is_submodule(name):
+            raise AttributeError(f"module 'retarget' has no attribute {name!r}")
+        return _import_module(f"retarget.{name}")
+    value = getattr(_import_module(f"retarget.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})
+
+
+def _is_submodule(name: str) -> bool:
+    return _find_spec(f"retarget.{name}") is not None
+
 
 __all__ = [
     "FAMILIES",

@@ -7,7 +7,12 @@ from typing import Literal, overload
 
 import numpy as np
 
-__all__ = ["check_integer", "is_integer"]
+__all__ = ["LINE_MODES", "check_integer", "check_lines_mode", "is_integer"]
+
+#: Values of the ``lines`` switch (:mod:`retarget.lines`, which re-exports it and its
+#: check: they live here so that the CLI's parent process checks ``--lines`` without
+#: importing scipy).
+LINE_MODES = ("auto", "none")
 
 
 def is_integer(value: object, *, minimum: int = 1, maximum: int | None = None) -> bool:
@@ -76,3 +81,16 @@ def check_integer(
         raise ValueError(f"{name} must be {wanted}{' or None' if optional else ''}, "
                          f"got {value!r}")
     return int(value)  # type: ignore[call-overload]
+
+
+def check_lines_mode(lines: str) -> str:
+    """Validate the ``lines`` switch; returns it.
+
+    Raises
+    ------
+    ValueError
+        Naming ``lines``, for anything but :data:`LINE_MODES`.
+    """
+    if not isinstance(lines, str) or lines not in LINE_MODES:
+        raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
+    return lines

@@ -42,14 +42,15 @@ solution.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Literal, overload
+from typing import TYPE_CHECKING, Literal, overload
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 
 from retarget._validate import check_integer
+
+if TYPE_CHECKING:  # scipy is imported by the harmonic reference alone (see p1_stiffness)
+    import scipy.sparse as sp
 
 __all__ = [
     "FAMILIES",
@@ -734,6 +735,10 @@ def _locate_fan(
 
 def p1_stiffness(nodes: ComplexArray, triangles: NDArray[np.intp]) -> sp.csr_matrix:
     """Stiffness matrix ``int grad phi_a . grad phi_b`` of P1 elements, COO-assembled."""
+    # Imported here: only the harmonic reference coordinates need scipy, and a batch's
+    # parent process imports this module for FAMILIES alone.
+    import scipy.sparse as sp
+
     z = nodes[triangles]
     opposite = np.roll(z, -2, axis=1) - np.roll(z, -1, axis=1)  # edge opposite each corner
     area = np.imag(np.conj(z[:, 1] - z[:, 0]) * (z[:, 2] - z[:, 0])) / 2
@@ -758,6 +763,8 @@ def harmonic_boundary_solve(
         Column j is the discrete harmonic coordinate of vertex j at every node.
     stiffness : (N, N) sparse matrix
     """
+    import scipy.sparse.linalg as spla
+
     n = boundary.size // level
     stiffness = p1_stiffness(nodes, triangles)
     # Hat function of vertex j on the boundary nodes: linear between j-1, j, j+1.

@@ -47,7 +47,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from retarget.coordinates import signed_area
-from retarget.energy import face_distortion
 from retarget.mesh import Mesh
 
 __all__ = [
@@ -181,6 +180,10 @@ def warp_score(mesh: Mesh, deformed: NDArray[np.complex128],
     scale : float
         Output over input along the kept axis: the scale of an undistorted object.
     """
+    # Imported here: the energy needs scipy, and a batch's parent process imports this
+    # module for check_crop alone.
+    from retarget.energy import face_distortion
+
     weight = importance * mesh.face_area * mesh.inside_fraction
     distortion = face_distortion(mesh, deformed)
     finite = np.isfinite(distortion) & (weight > 0)

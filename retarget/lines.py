@@ -62,6 +62,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 from numpy.typing import ArrayLike, NDArray
 
+from retarget._validate import LINE_MODES, check_lines_mode
 from retarget.constraints import point_constraints
 from retarget.coordinates import FAMILIES
 from retarget.mesh import Mesh
@@ -80,8 +81,6 @@ __all__ = [
     "outside_objects",
 ]
 
-#: Values of the ``lines`` switch.
-LINE_MODES = ("auto", "none")
 #: Default shortest segment kept, as a fraction of the image's longer side.
 DEFAULT_MIN_LENGTH = 0.15
 #: Default weight of the bending term (on the scale of the face weights, see the module).
@@ -128,19 +127,6 @@ MAX_LINES = 32
 SAMPLES_PER_EDGE = 1.0
 #: Samples per cell edge of the bending measure (:func:`line_bending`).
 MEASURE_SAMPLES_PER_EDGE = 3.0
-
-
-def check_lines_mode(lines: str) -> str:
-    """Validate the ``lines`` switch; returns it.
-
-    Raises
-    ------
-    ValueError
-        Naming ``lines``, for anything but :data:`LINE_MODES`.
-    """
-    if not isinstance(lines, str) or lines not in LINE_MODES:
-        raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
-    return lines
 
 
 def check_lines(lines: str, min_length: float, weight: float) -> str:

@@ -178,7 +178,7 @@ def _output(task: Task, files: LocalFiles, width: int, height: int) -> str:
 
 def _local(task: Task, options: RetargetOptions, files: LocalFiles,
            threads: int | None) -> dict[str, Any]:
-    from retarget.pipeline import target_size
+    from retarget.sizes import target_size
 
     tic = time.perf_counter()
     decoded = decode_image(files.read(task.source))

@@ -14,11 +14,11 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from retarget._validate import check_lines_mode
 from retarget.coordinates import FAMILIES
 from retarget.crop import check_crop
 from retarget.imageio import FORMATS
 from retarget.importance import IMPORTANCE_METHODS, parse_importance_method
-from retarget.lines import check_lines_mode
 from retarget.mesh import MESH_KINDS
 
 __all__ = [
@@ -130,7 +130,7 @@ class RetargetOptions:
             return [list(point) for point in self.points]
         if source_size is None:
             raise ValueError("points are relative: the image size is needed")
-        from retarget.pipeline import target_size
+        from retarget.sizes import target_size
 
         width, height = source_size
         out_w, out_h = target_size(width, height, aspect=self.aspect, size=self.size)
@@ -171,7 +171,7 @@ class RetargetOptions:
 
 
 def _aspect(text: str) -> str:
-    from retarget.pipeline import parse_aspect
+    from retarget.sizes import parse_aspect
 
     try:
         parse_aspect(text)
