@@ -1,6 +1,6 @@
 """retarget against its peers on the same photos and targets, in process and whole-process.
 
-    python bench/peers.py [--runs 3] [--seam-runs 1] [--copies 4] [--steady 3]
+    python bench/peers.py [--runs 3] [--seam-runs 1] [--copies 4] [--steady 5]
                           [--format jpg] [--no-seam] [--no-magick]
 
 Cases: those of bench/pipeline.py (4:3 -> 1:1, 16:9 -> 1:1, 1:1 -> 16:9, 4:3 -> 9:16),
@@ -162,7 +162,7 @@ def main() -> None:
     parser.add_argument("--no-magick", action="store_true", help="skip ImageMagick")
     parser.add_argument("--copies", type=int, default=4,
                         help="copies of each photo in the whole-process batches")
-    parser.add_argument("--steady", type=int, default=3,
+    parser.add_argument("--steady", type=int, default=5,
                         help="the steady-rate batch holds this many times the files (>= 2)")
     parser.add_argument("--format", choices=("jpg", "png"), default="jpg",
                         help="file format of the whole-process batches")
