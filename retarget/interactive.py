@@ -63,7 +63,9 @@ from retarget.pipeline import (
     _check_image,
     _relevant_folds,
     _rendered,
+    _singleton_channel,
     _solve_without_foldovers,
+    _with_channel_axis,
     base_face_weights,
     check_points,
     handle_constraints,
@@ -135,8 +137,10 @@ class Retargeter:
         if "crop" in options:
             raise ValueError("crop is not an option of Retargeter: it never crops")
         self._source = _check_image(image)
-        self.result = retarget(self._source, aspect=aspect, size=size, points=points,
-                               crop="none", **options)
+        self._singleton = _singleton_channel(image)  # results keep a (H, W, 1) layout
+        self.result = _with_channel_axis(retarget(
+            self._source, aspect=aspect, size=size, points=points, crop="none", **options),
+            self._singleton)
         self._coordinates = options.get("coordinates", "mean_value")
         self._boundary = options.get("boundary", "sliding")
         self._render_options = (options.get("interpolation", "bilinear"),
@@ -319,7 +323,7 @@ class Retargeter:
             "vertices": int(mesh.vertices.shape[0]),
         }
         lines = self.result.lines
-        return dataclasses.replace(
+        return _with_channel_axis(dataclasses.replace(
             self.result, image=image, deformed=deformed, weights=weights,
             energy=float(np.real(np.vdot(deformed, matrix @ deformed))),
             line_bending=(line_bending(mesh, deformed, lines, self._coordinates)
@@ -328,7 +332,7 @@ class Retargeter:
                      "total": finished - started},
             diagnostics=diagnostics, crop_window=(0.0, 0.0, float(out_width),
                                                   float(out_height)),
-        )
+        ), self._singleton)
 
     # ---------------------------------------------------------------------- internals
 

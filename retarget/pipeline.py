@@ -259,6 +259,33 @@ def base_face_weights(
     return weights
 
 
+def _keeping_channel_axis(function: Callable[..., RetargetResult]
+                          ) -> Callable[..., RetargetResult]:
+    """:func:`retarget` with a ``(H, W, 1)`` input's channel axis kept in the output image
+    (the stages work on the squeezed ``(H, W)``), as :func:`retarget.render.render` keeps
+    it."""
+
+    @functools.wraps(function)
+    def keeping(image: ArrayLike, *args: Any, **kwargs: Any) -> RetargetResult:
+        return _with_channel_axis(function(image, *args, **kwargs),
+                                  _singleton_channel(image))
+
+    return keeping
+
+
+def _singleton_channel(image: ArrayLike) -> bool:
+    """Whether ``image`` has a trailing channel axis of size 1 (which the stages squeeze)."""
+    return np.ndim(image) == 3 and np.shape(image)[2] == 1
+
+
+def _with_channel_axis(result: RetargetResult, singleton: bool) -> RetargetResult:
+    """``result`` with a trailing axis of size 1 on its image if ``singleton``."""
+    if singleton and result.image.ndim == 2:
+        return dataclasses.replace(result, image=result.image[..., None])
+    return result
+
+
+@_keeping_channel_axis
 def retarget(
     image: ArrayLike,
     *,
@@ -287,8 +314,9 @@ def retarget(
 
     Parameters
     ----------
-    image : (H, W), (H, W, 3) or (H, W, 4) array
-        uint8, uint16 or float32; gray, RGB or RGBA (alpha is warped like a colour).
+    image : (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array
+        uint8, uint16 or float32; gray, RGB or RGBA (alpha is warped like a colour). The
+        output has the same layout (a ``(H, W, 1)`` image comes back ``(H', W', 1)``).
     aspect : float or str, optional
         Target width:height, e.g. ``1.0``, ``"16:9"`` or ``"1.5"``. The output keeps one
         side of the input and shortens the other, so no pixels are invented.

@@ -314,3 +314,12 @@ def test_update_to_a_new_size_uses_the_floor_of_that_size(photo, protect):
         floors.add(fresh.diagnostics["floor"])
         assert_same_as_fresh(updated, fresh)
     assert len(floors) == 3  # three squeezes, three floors
+
+
+def test_a_singleton_channel_axis_is_kept_by_every_update():
+    gray = data.camera()[::4, ::4]
+    layered, flat = Retargeter(gray[..., None], size=(100, 128)), Retargeter(gray, size=(100, 128))
+    assert layered.result.image.shape == (128, 100, 1)
+    update = layered.update(size=(90, 128))
+    assert update.image.shape == (128, 90, 1)
+    np.testing.assert_array_equal(update.image[..., 0], flat.update(size=(90, 128)).image)

@@ -337,3 +337,22 @@ def test_the_image_is_shrunk_only_when_its_pixels_are_read(monkeypatch):
     cropped = retarget(cv2.resize(data.chelsea(), (400, 300), interpolation=cv2.INTER_AREA),
                        aspect="9:16")
     assert cropped.diagnostics["crop"] > 0 and shrunk == [(300, 400, 3)]
+
+
+@pytest.mark.parametrize("options", [
+    {"aspect": "16:9"},  # a warp
+    {"aspect": "1:1"},  # camera is square: the identity path
+    {"aspect": "9:16", "crop": 0.3},  # a crop and a warp
+])
+def test_a_singleton_channel_axis_is_kept(options):
+    """An (H, W, 1) photo comes back (H', W', 1), the same pixels as its (H, W) form
+    (the result's docs: the input's dtype and channels; render keeps it too)."""
+    gray = data.camera()[::4, ::4]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        flat = retarget(gray, **options)
+        layered = retarget(gray[..., None], **options)
+    assert flat.image.ndim == 2
+    assert layered.image.shape == (*flat.image.shape, 1)
+    np.testing.assert_array_equal(layered.image[..., 0], flat.image)
+    np.testing.assert_array_equal(layered.deformed, flat.deformed)

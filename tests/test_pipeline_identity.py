@@ -62,11 +62,12 @@ def test_the_importance_mesh_and_weights_are_those_of_a_full_run(photo):
         full.diagnostics.keys())
 
 
-def test_gray_with_a_channel_axis_is_returned_gray_as_the_full_pipeline_does(photo):
+def test_gray_with_a_channel_axis_keeps_it_as_the_full_pipeline_does(photo):
     column = photo[..., :1]
     same = retarget(column, size=(column.shape[1], column.shape[0]))
     full = retarget(column, size=(column.shape[1] - 1, column.shape[0]))
-    assert same.image.shape == column.shape[:2] and full.image.ndim == 2
+    assert same.image.shape == column.shape
+    assert full.image.shape == (column.shape[0], column.shape[1] - 1, 1)
 
 
 @pytest.mark.parametrize(
