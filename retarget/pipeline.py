@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, ParamSpec
 
 import numpy as np
 import scipy.sparse as sp
@@ -259,16 +259,19 @@ def base_face_weights(
     return weights
 
 
-def _keeping_channel_axis(function: Callable[..., RetargetResult]
-                          ) -> Callable[..., RetargetResult]:
+_Params = ParamSpec("_Params")
+
+
+def _keeping_channel_axis(function: Callable[_Params, RetargetResult]
+                          ) -> Callable[_Params, RetargetResult]:
     """:func:`retarget` with a ``(H, W, 1)`` input's channel axis kept in the output image
     (the stages work on the squeezed ``(H, W)``), as :func:`retarget.render.render` keeps
-    it."""
+    it. The signature stays the function's, for type checkers too (ParamSpec)."""
 
     @functools.wraps(function)
-    def keeping(image: ArrayLike, *args: Any, **kwargs: Any) -> RetargetResult:
-        return _with_channel_axis(function(image, *args, **kwargs),
-                                  _singleton_channel(image))
+    def keeping(*args: _Params.args, **kwargs: _Params.kwargs) -> RetargetResult:
+        image = args[0] if args else kwargs.get("image")
+        return _with_channel_axis(function(*args, **kwargs), _singleton_channel(image))
 
     return keeping
 
