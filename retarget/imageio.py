@@ -797,10 +797,12 @@ def _composite_on_white(rgba: np.ndarray) -> np.ndarray:
 
 
 def _encode_cv2(pixels: np.ndarray, fmt: str, quality: int | None) -> bytes:
-    if pixels.ndim == 3:
-        order = [2, 1, 0] if pixels.shape[2] == 3 else [2, 1, 0, 3]
-        pixels = pixels[:, :, order]
     pixels = np.ascontiguousarray(pixels)
+    if pixels.ndim == 3:
+        # RGB(A) -> BGR(A) by OpenCV: numpy's pixels[:, :, [2, 1, 0]] took 7 ms at 1 MP,
+        # more than the JPEG encoding itself (3.5 ms); the same bytes in 0.25 ms.
+        pixels = cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR if pixels.shape[2] == 3
+                              else cv2.COLOR_RGBA2BGRA)
     params: list[int] = []
     if fmt == "jpeg":
         params = [cv2.IMWRITE_JPEG_QUALITY, int(quality or 0)]

@@ -965,3 +965,23 @@ def test_concurrent_decodes_agree(photos):
 
     with ThreadPoolExecutor(max_workers=4) as pool:
         assert all(pool.map(work, range(4)))
+
+
+@pytest.mark.parametrize("channels", [3, 4])
+@pytest.mark.parametrize(("fmt", "ext", "params"), [
+    ("jpeg", ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 90]),
+    ("webp", ".webp", [cv2.IMWRITE_WEBP_QUALITY, 90]),
+    ("bmp", ".bmp", []),
+])
+def test_encode_writes_what_opencv_writes_for_the_reversed_channels(fmt, ext, params,
+                                                                     channels):
+    """The RGB(A) -> BGR(A) swap by cvtColor gives OpenCV the same bytes as the reversed
+    channels (a non-contiguous view too); JPEG is given RGB only (alpha is composited)."""
+    rng = np.random.default_rng(channels)
+    image = rng.integers(0, 256, (41, 58, channels), dtype=np.uint8)[:, ::2]
+    if fmt == "jpeg":
+        image = image[:, :, :3]
+    order = [2, 1, 0, 3][: image.shape[2]]
+    expected = cv2.imencode(ext, np.ascontiguousarray(image[:, :, order]), params)[1]
+    quality = 90 if fmt != "bmp" else None
+    assert encode_image(image, fmt, quality=quality) == expected.tobytes()
