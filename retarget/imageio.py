@@ -651,7 +651,8 @@ def _decode_opencv(data: bytes, width: int, height: int) -> np.ndarray:
     _check_decoded(pixels, width, height)
     if pixels.ndim == 2 or pixels.shape[2] == 1:  # should OpenCV reduce gray + alpha
         return pixels.reshape(height, width)
-    return pixels[:, :, [2, 1, 0, 3][: pixels.shape[2]]]  # BGR(A) -> RGB(A)
+    return cv2.cvtColor(pixels, cv2.COLOR_BGR2RGB if pixels.shape[2] == 3  # see _encode_cv2
+                        else cv2.COLOR_BGRA2RGBA)
 
 
 def _decode_tifffile(data: bytes, width: int, height: int) -> tuple[np.ndarray, str]:
