@@ -78,40 +78,5 @@ def _is_submodule(name: str) -> bool:
     return _find_spec(f"retarget.{name}") is not None
 
 
-__all__ = [
-    "FAMILIES",
-    "MESH_KINDS",
-    "ConformalSolver",
-    "Constraints",
-    "InversionResult",
-    "Mesh",
-    "RenderResult",
-    "RetargetResult",
-    "Retargeter",
-    "barycentric_coordinates",
-    "conformal_energy_matrix",
-    "conformal_matrix",
-    "deform_polygon",
-    "draw_mesh",
-    "face_distortion",
-    "face_weights",
-    "fixed_boundary",
-    "gamma_coordinates",
-    "importance_map",
-    "invert_barycentric",
-    "locate",
-    "mesh_with_vertex_count",
-    "point_constraints",
-    "polygon_conformal_matrix",
-    "regular_mesh",
-    "regular_polygon",
-    "retarget",
-    "signed_area",
-    "sliding_boundary",
-    "solve_conformal",
-    "spectral_matrix",
-    "spectrum",
-    "stretched_boundary",
-    "vertex_constraints",
-]
+__all__ = sorted(_LOCATIONS)  # the public names are the keys above
 __version__ = "0.1.0"
