@@ -363,7 +363,8 @@ class Retargeter:
             return
         result = self.result
         self._base_weights = base_face_weights(
-            result.mesh, result.face_importance, result.face_protection, floor, self._gamma)
+            result.mesh, result.face_importance, result.face_protection, floor, self._gamma,
+            keeps_lines=bool(result.lines.shape[0]) and self._line_weight > 0)
         self._matrix = conformal_energy_matrix(result.mesh, self._coordinates,
                                                self._base_weights)
         self._floor = floor

@@ -73,6 +73,7 @@ __all__ = [
     "check_lines",
     "check_lines_mode",
     "detect_lines",
+    "extend_along_edges",
     "find_segments",
     "line_bending",
     "line_energy_matrix",
@@ -84,10 +85,12 @@ __all__ = [
 #: Default shortest segment kept, as a fraction of the image's longer side.
 DEFAULT_MIN_LENGTH = 0.15
 #: Default weight of the bending term (on the scale of the face weights, see the module).
-#: On the 60 generated scenes of bench/lines.py 64, 128, 256 and 1024 left 43, 36, 31
-#: and 30 of 144 lines more than 1 px off straight, with 27, 27, 27 and 31 scenes'
-#: objects worse by over 0.01; the photos' lines stay within 0.9 px from 64 on.
-DEFAULT_WEIGHT = 256.0
+#: On the 60 generated scenes of bench/lines.py, with :data:`OBJECT_BOOST` and the
+#: extension along edges, 1024 and 4096 left 22 of 144 lines more than 1 px off straight
+#: (11 scenes' objects worse by over 0.01 either way), but 1024 once squashed an object
+#: by 0.35 in proportion against 0.08 at most with 4096, 8192 left 24. (Without the boost
+#: and the extension 64, 128, 256 and 1024 had left 43, 36, 31 and 30 lines.)
+DEFAULT_WEIGHT = 4096.0
 #: Largest weight of the bending term. Lines stop straightening long before (camera at
 #: 3:4: 0.44 px at 1e4, 1e5 and 1e6 alike), and from about 1e8 the term swamps the
 #: energy in double precision: the solve reports the system as singular.
@@ -118,6 +121,25 @@ INSIDE_FRACTION = 0.5
 #: pixels, and this fraction of the longer side.
 INSIDE_OFFSET = 3.0
 INSIDE_OFFSET_FRACTION = 0.015
+#: Weight factor of the faces of objects (importance at least the pipeline's object level)
+#: while lines are kept straight (:func:`retarget.pipeline.base_face_weights`). The line
+#: term stiffens the background along every line, so without it the objects became the
+#: softest part of the energy and gave way: 27 of the 60 generated scenes of
+#: bench/lines.py had an object worse by over 0.01 in proportion. Factors 8, 16, 32 and 64
+#: left 20, 11, 10 and 10 such scenes (the worst +0.10, +0.08, +0.25, +0.48, a fold-over
+#: round more or less deciding it) and 22, 22, 19 and 21 lines bent over 1 px.
+OBJECT_BOOST = 16.0
+#: Extension of a segment's ends along its own edge (:func:`extend_along_edges`): the
+#: most unsupported one-pixel steps in a row that it bridges, ...
+EXTEND_GAP = 4
+#: ... how far across the segment (pixels) its edge pixels may lie: the detector's pieces
+#: run along one side of a thick line or its middle, the edges on both sides, ...
+EXTEND_ACROSS = 1
+#: ... the largest angle (degrees) between an edge pixel's gradient and the segment's
+#: normal for it to count as the segment's edge, ...
+EXTEND_ANGLE = 20.0
+#: ... and the longest extension at each end, as a fraction of the longer side.
+EXTEND_REACH = 0.3
 #: Most segments kept, the longest: a texture of straight edges (brick) yields dozens,
 #: each adding fill to the factorisation.
 MAX_LINES = 32
@@ -207,8 +229,9 @@ def detect_lines(
 def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
                   ) -> NDArray[np.complex128]:
     """The first half of :func:`detect_lines`: pieces detected and merged, at least
-    ``min_length`` (of the longer side) long, longest first; no importance needed, so
-    the pipeline runs it while the importance is computed."""
+    ``min_length`` (of the longer side) long, extended along their edges
+    (:func:`extend_along_edges`), longest first; no importance needed, so the pipeline
+    runs it while the importance is computed."""
     gray = _gray_uint8(image)
     if isinstance(min_length, bool) or not isinstance(
             min_length, int | float | np.integer | np.floating) or not (
@@ -232,8 +255,107 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
     segments = np.concatenate([merge_collinear(segments[long], LONG_GAP * side),
                                segments[~long]])
     segments = segments[np.abs(segments[:, 1] - segments[:, 0]) >= min_length * side]
+    # The detector's pieces stop short of a line's ends and at crossings; a bend there,
+    # outside the term, is as visible as one in the middle.
+    segments = extend_along_edges(segments, gray)
     order = np.argsort(-np.abs(segments[:, 1] - segments[:, 0]), kind="stable")
     return segments[order]
+
+
+def extend_along_edges(
+    segments: ArrayLike,
+    image: ArrayLike,
+    *,
+    max_gap: int = EXTEND_GAP,
+    max_angle: float = EXTEND_ANGLE,
+    reach: float = EXTEND_REACH,
+) -> NDArray[np.complex128]:
+    """Each segment with its ends moved outwards along its direction as far as its edge
+    continues.
+
+    A step of one pixel beyond an end is supported when a Canny edge pixel (the fast line
+    detector's thresholds, :data:`CANNY_LOW`, :data:`CANNY_HIGH`) lies within
+    :data:`EXTEND_ACROSS` pixels across the segment and its gradient is within
+    ``max_angle`` of the segment's normal (an edge of the segment's orientation, not
+    texture crossing it). The end moves to the
+    last supported step before a run of more than ``max_gap`` unsupported ones, the image
+    border, or ``reach`` of the longer side.
+
+    The detector's pieces stop a few pixels short of a line's ends, and a line crossing
+    another or passing over texture of its own contrast is cut into pieces too short to
+    keep: on the 60 generated scenes of ``bench/lines.py`` the drawn lines' uncovered ends
+    bent by up to 13 px, and 25 of 144 lines were more than 1 px off straight with the
+    detected segments moved onto the drawn lines, 12 with them spanning the drawn lines.
+
+    Parameters
+    ----------
+    segments : (N, 2) complex array
+        Endpoints ``x + iy`` in pixel-centre coordinates of ``image``.
+    image : (H, W) or (H, W, 3) array
+        The image the segments were found in (as :func:`detect_lines`).
+    max_gap : int
+        Most unsupported steps in a row that are bridged, >= 0.
+    max_angle : float
+        Degrees, in [0, 90].
+    reach : float
+        Longest extension at each end, as a fraction of the longer side, >= 0.
+
+    Returns
+    -------
+    extended : (N, 2) complex array
+        The same segments, in the same order, each containing its original.
+    """
+    seg = _segments(segments)
+    gray = _gray_uint8(image)
+    if isinstance(max_gap, bool) or not isinstance(max_gap, int | np.integer) or max_gap < 0:
+        raise ValueError(f"max_gap must be an integer >= 0, got {max_gap!r}")
+    if not (_is_number(max_angle) and 0 <= max_angle <= 90):
+        raise ValueError(f"max_angle must be in [0, 90] degrees, got {max_angle!r}")
+    if not (_is_number(reach) and 0 <= reach < math.inf):
+        raise ValueError(f"reach must be a finite fraction >= 0, got {reach!r}")
+    length = np.abs(seg[:, 1] - seg[:, 0])
+    seg = seg.copy()
+    steps = math.ceil(reach * max(gray.shape))
+    if seg.shape[0] == 0 or steps == 0:
+        return seg
+    rows, cols = gray.shape
+    values = gray.astype(np.float32)
+    gx = cv2.Sobel(values, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(values, cv2.CV_32F, 0, 1, ksize=3)
+    edges = cv2.Canny(gray, CANNY_LOW, CANNY_HIGH) > 0
+    unit = np.where(length > 0, (seg[:, 1] - seg[:, 0]) / np.maximum(length, 1e-12), 1.0)
+    # (N, 2) ends moving outwards: the first against the segment, the second along it.
+    starts = seg.copy()
+    outwards = np.stack([-unit, unit], axis=1)
+    step = np.arange(1, steps + 1)
+    centre = starts[..., None] + step * outwards[..., None]  # (N, 2, steps)
+    normal = (1j * unit)[:, None, None]
+    inside = ((centre.real >= -0.5) & (centre.real <= cols - 0.5)
+              & (centre.imag >= -0.5) & (centre.imag <= rows - 0.5))
+    cosine = math.cos(math.radians(max_angle))
+    supported = np.zeros(centre.shape, dtype=bool)
+    for across in range(-EXTEND_ACROSS, EXTEND_ACROSS + 1):  # a few offsets, not pixels
+        point = centre + across * normal
+        col = np.clip(np.rint(point.real).astype(np.intp), 0, cols - 1)
+        row = np.clip(np.rint(point.imag).astype(np.intp), 0, rows - 1)
+        x, y = gx[row, col], gy[row, col]
+        aligned = np.abs(x * normal.real + y * normal.imag) >= cosine * np.hypot(x, y)
+        supported |= edges[row, col] & aligned
+    supported &= inside
+    # The first step starting a run of max_gap + 1 misses (or leaving the image) stops the
+    # extension; past the steps counts as a miss.
+    missed = np.concatenate([~supported, np.ones((*centre.shape[:2], max_gap + 1), bool)],
+                            axis=-1)
+    run = np.cumsum(missed, axis=-1, dtype=np.int32)
+    run = np.concatenate([np.zeros((*centre.shape[:2], 1), np.int32), run], axis=-1)
+    broken = (run[..., max_gap + 1:max_gap + 1 + steps] - run[..., :steps]) == max_gap + 1
+    broken |= ~inside
+    stop = np.where(broken.any(axis=-1), broken.argmax(axis=-1), steps)
+    reached = np.where(supported & (np.arange(steps) < stop[..., None]), step, 0).max(axis=-1)
+    extended = starts + reached * outwards
+    moved = length > 0
+    seg[moved] = extended[moved]
+    return seg
 
 
 def outside_objects(segments: NDArray[np.complex128], importance: NDArray[np.float32],
@@ -622,6 +744,12 @@ def _segments(segments: ArrayLike) -> NDArray[np.complex128]:
     if seg.ndim != 2 or seg.shape[1] != 2 or not np.all(np.isfinite(seg)):
         raise ValueError(f"segments must be a finite (N, 2) complex array, got {seg.shape}")
     return seg
+
+
+def _is_number(value: object) -> bool:
+    """A real number, not a bool, not NaN."""
+    return (not isinstance(value, bool) and isinstance(value, int | float | np.integer
+                                                       | np.floating) and value == value)
 
 
 def _gray_uint8(image: ArrayLike) -> NDArray[np.uint8]:

@@ -74,6 +74,7 @@ from retarget.lines import DEFAULT_MIN_LENGTH as DEFAULT_LINE_MIN_LENGTH
 from retarget.lines import DEFAULT_WEIGHT as DEFAULT_LINE_WEIGHT
 from retarget.lines import (
     MAX_LINES,
+    OBJECT_BOOST,
     BendRows,
     check_lines,
     find_segments,
@@ -235,12 +236,17 @@ def base_face_weights(
     face_protection: NDArray[np.float64],
     floor: float,
     gamma: float,
+    *,
+    keeps_lines: bool = False,
 ) -> NDArray[np.float64]:
     """The energy weight of every face before fold-over stiffening.
 
     ``floor + (1 - floor) importance^gamma`` (:func:`~retarget.importance.face_weights`),
     times the part of the face inside the image, times up to
-    :data:`~retarget.importance.PROTECT_WEIGHT` where it is protected.
+    :data:`~retarget.importance.PROTECT_WEIGHT` where it is protected, times
+    :data:`~retarget.lines.OBJECT_BOOST` on the faces of objects (importance at least
+    :data:`~retarget.crop.OBJECT_LEVEL`) when ``keeps_lines``: the line term stiffens
+    the background along every line, and the objects must stay stiffer than it.
 
     Parameters
     ----------
@@ -248,6 +254,8 @@ def base_face_weights(
     face_importance, face_protection : (F,) float arrays in [0, 1]
     floor, gamma : float
         As :func:`retarget`.
+    keeps_lines : bool
+        Whether a line-bending term is part of the energy.
 
     Returns
     -------
@@ -256,6 +264,8 @@ def base_face_weights(
     weights = face_weights(face_importance, floor=floor, gamma=gamma) * mesh.inside_fraction
     if face_protection.any():
         weights *= 1.0 + (PROTECT_WEIGHT - 1.0) * face_protection
+    if keeps_lines:
+        weights[face_importance >= OBJECT_LEVEL] *= OBJECT_BOOST
     return weights
 
 
@@ -497,9 +507,12 @@ def retarget(
     tic = time.perf_counter()
     found = (found_lines.result() if found_lines is not None else
              find_segments(small, line_min_length) if use_lines else None)
-    segments, line_matrix, line_solver = _line_term(
-        found, importance_small, grid, coordinates, line_weight, frame, weights,
-        (out_width, out_height))
+    segments = _line_segments(found, importance_small, grid)
+    line_matrix = line_solver = None
+    if segments.shape[0] and line_weight > 0:
+        weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
+        line_matrix, line_solver = _measured_line_term(
+            grid, segments, coordinates, line_weight, frame, weights, (out_width, out_height))
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     base_weights = weights
@@ -1014,31 +1027,21 @@ def _identity_result(
     )
 
 
-def _line_term(
+def _line_segments(
     found: NDArray[np.complex128] | None,
     importance: NDArray[np.float32],
     grid: Mesh,
-    coordinates: str,
-    weight: float,
-    frame: Constraints,
-    weights: NDArray[np.float64],
-    out_size: tuple[int, int],
-) -> tuple[NDArray[np.complex128], sp.csr_matrix | None, ConformalSolver | None]:
+) -> NDArray[np.complex128]:
     """The segments found in the working image (:func:`retarget.lines.find_segments`)
-    outside objects, in area coordinates of the mesh, their bending term
-    (:func:`line_term`) and the solver of its first solve; none when ``found`` is None
-    (``lines="none"``)."""
+    outside objects, at most :data:`~retarget.lines.MAX_LINES`, in area coordinates of
+    the mesh; none when ``found`` is None (``lines="none"``)."""
     if found is None:
-        return np.zeros((0, 2), np.complex128), None, None
+        return np.zeros((0, 2), np.complex128)
     found = outside_objects(found, importance, OBJECT_LEVEL)[:MAX_LINES]
     # Working-image pixel centres -> area coordinates of the input.
     scale_x, scale_y = grid.width / importance.shape[1], grid.height / importance.shape[0]
     area = found + (0.5 + 0.5j)
-    segments = area.real * scale_x + 1j * area.imag * scale_y
-    if segments.shape[0] == 0 or weight == 0:
-        return segments, None, None
-    return segments, *_measured_line_term(grid, segments, coordinates, weight, frame,
-                                          weights, out_size)
+    return area.real * scale_x + 1j * area.imag * scale_y
 
 
 def line_term(

@@ -10,9 +10,11 @@ import pytest
 from retarget.constraints import point_constraints, sliding_border
 from retarget.energy import conformal_energy_matrix
 from retarget.lines import (
+    OBJECT_BOOST,
     BendRows,
     check_lines,
     detect_lines,
+    extend_along_edges,
     line_bending,
     line_energy_matrix,
     line_operator,
@@ -266,7 +268,91 @@ def test_merge_joins_collinear_pieces_only():
     assert merge_collinear(pieces[:2], max_gap=2.0).shape == (2, 2)  # gap too wide
 
 
+def along_and_across(points: np.ndarray, a: complex, b: complex) -> np.ndarray:
+    """Points in the frame of a -> b: real part along it from a, imaginary across."""
+    return (points - a) * np.conj((b - a) / abs(b - a))
+
+
+@pytest.mark.parametrize("angle", [0.0, 17.0, 90.0, 143.0])
+def test_a_segment_extends_to_the_ends_of_its_drawn_line_and_no_further(angle):
+    """The middle third of a drawn line over texture grows to the line's ends (the
+    texture alone carries it no further than the bridged gap)."""
+    image = textured(seed=3)
+    centre, half = 128 + 96j, 80.0
+    unit = complex(np.cos(np.radians(angle)), np.sin(np.radians(angle)))
+    a, b = centre - half * unit, centre + half * unit
+    # One pixel wide: both its edges lie within a pixel of its middle (a thicker line's
+    # pieces run along its edges, and are extended along them).
+    cv2.line(image, (round(a.real * 16), round(a.imag * 16)),
+             (round(b.real * 16), round(b.imag * 16)), 30, 1, cv2.LINE_AA, 4)
+    middle = np.array([[centre - half / 3 * unit, centre + half / 3 * unit]])
+    extended = extend_along_edges(middle, image)
+    frame = along_and_across(extended[0], a, b)
+    assert frame.real == pytest.approx([0.0, 2 * half], abs=3.0)
+    assert np.abs(frame.imag).max() <= 1e-9  # along its own direction
+    # The original lies inside its extension, in order.
+    inner = along_and_across(middle[0], a, b).real
+    assert frame.real[0] <= inner[0] <= inner[1] <= frame.real[1]
+
+
+def test_an_edge_of_another_orientation_does_not_carry_an_extension():
+    """A horizontal line ends at a vertical one: the vertical line's edge pixels lie on
+    the horizontal line's path, but their gradient is along it, not across."""
+    image = np.full((120, 200), 128, np.uint8)
+    cv2.line(image, (20, 60), (120, 60), 30, 2)
+    cv2.line(image, (124, 10), (124, 110), 30, 6)  # across the horizontal one's path
+    cv2.line(image, (128, 60), (190, 60), 30, 2)  # the horizontal line goes on beyond it
+    extended = extend_along_edges(np.array([[40 + 60j, 100 + 60j]]), image, max_gap=2)
+    assert extended[0, 0].real == pytest.approx(20, abs=2.0)
+    assert extended[0, 1].real < 124
+    # With a gap that bridges the vertical line, the extension goes on beyond it.
+    bridged = extend_along_edges(np.array([[40 + 60j, 100 + 60j]]), image, max_gap=12,
+                                 reach=1.0)
+    assert bridged[0, 1].real == pytest.approx(190, abs=2.0)
+    # At most ``reach`` of the longer side at each end.
+    reached = extend_along_edges(np.array([[40 + 60j, 100 + 60j]]), image, max_gap=12,
+                                 reach=0.25)
+    assert reached[0, 1].real == pytest.approx(150, abs=1e-9)
+
+
+def test_extension_keeps_the_order_and_zero_reach_changes_nothing():
+    image = textured(seed=4)
+    cv2.line(image, (10, 30), (240, 30), 20, 1, cv2.LINE_AA)
+    segments = np.array([[100 + 30j, 150 + 30j], [60 + 150j, 60 + 170j], [5 + 5j, 5 + 5j]])
+    assert np.array_equal(extend_along_edges(segments, image, reach=0.0), segments)
+    extended = extend_along_edges(segments, image, reach=0.5)
+    assert extended.shape == segments.shape
+    assert extended[0, 0].real < 12 and extended[0, 1].real > 238
+    assert np.array_equal(extended[1], segments[1])  # over texture alone: no edge to follow
+    assert extended[2, 0] == extended[2, 1] == 5 + 5j  # no direction: left alone
+    assert extend_along_edges(np.zeros((0, 2), complex), image).shape == (0, 2)
+
+
+def test_object_faces_weigh_more_only_while_lines_are_kept():
+    from retarget.crop import OBJECT_LEVEL
+    from retarget.pipeline import base_face_weights
+
+    mesh = small_mesh("hexagon")
+    rng = np.random.default_rng(0)
+    importance = rng.uniform(0, 1, mesh.faces.shape[0])
+    protection = (rng.uniform(0, 1, importance.size) > 0.9).astype(float)
+    plain = base_face_weights(mesh, importance, protection, 0.1, 1.0)
+    kept = base_face_weights(mesh, importance, protection, 0.1, 1.0, keeps_lines=True)
+    objects = importance >= OBJECT_LEVEL
+    assert objects.any() and (~objects).any()
+    assert np.array_equal(kept[~objects], plain[~objects])
+    assert np.allclose(kept[objects], OBJECT_BOOST * plain[objects], rtol=1e-15)
+
+
 @pytest.mark.parametrize(("call", "name"), [
+    (lambda: extend_along_edges(SEGMENTS, textured(), max_gap=-1), "max_gap"),
+    (lambda: extend_along_edges(SEGMENTS, textured(), max_gap=2.5), "max_gap"),
+    (lambda: extend_along_edges(SEGMENTS, textured(), max_angle=120.0), "max_angle"),
+    (lambda: extend_along_edges(SEGMENTS, textured(), max_angle="20"), "max_angle"),
+    (lambda: extend_along_edges(SEGMENTS, textured(), reach=float("inf")), "reach"),
+    (lambda: extend_along_edges(SEGMENTS, textured(), reach=float("nan")), "reach"),
+    (lambda: extend_along_edges([[1, 2, 3]], textured()), "segments"),
+    (lambda: extend_along_edges(SEGMENTS, np.zeros((1, 5))), "image"),
     (lambda: check_lines("yes", 0.1, 1.0), "lines"),
     (lambda: check_lines(None, 0.1, 1.0), "lines"),
     (lambda: check_lines("auto", 0.0, 1.0), "line_min_length"),

@@ -143,9 +143,10 @@ def test_slanted_lines_away_from_objects_stay_within_a_pixel(slanted):
     assert line_bending(straight.mesh, straight.deformed, away).max() <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17's object target is not met yet: the disk "
-                   "the vertical line crosses changes by 0.05 more in proportion")
 def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
+    """Before the objects' weights were raised with lines kept (lines.OBJECT_BOOST) the
+    disk the vertical line crosses changed by 0.05 more in proportion; now both disks
+    keep their proportions better than without lines (1.029 -> 1.007, 1.069 -> 1.049)."""
     from conftest import bench_module
 
     objects = bench_module("objects")
@@ -160,8 +161,9 @@ def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
 def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bows():
     """bench/lines.py's random scene 1 at 320 x 320 -> 16:9 (lines away from and near two
     disks). Measured across the lines' images under the plain stretch, the warp turns
-    them and their uneven stretch shows across: 6.3 px at most; measured across their
-    images in a first solve (line_term), 1.4 px. The pipeline solves with that term."""
+    them and their uneven stretch shows across: 3.3 px at most (6.3 before the objects'
+    boost and the weight of 4096); measured across their images in a first solve
+    (line_term), 1.4 px. The pipeline solves with that term."""
     from conftest import bench_module
 
     from retarget.constraints import sliding_border
@@ -189,7 +191,7 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
         if name == "measured":
             assert np.abs(deformed - result.deformed).max() <= 1e-9 * width
     assert bows["measured"] <= 0.5 * bows["plain"]
-    assert bows["plain"] > 4.0
+    assert bows["plain"] > 3.0
 
 
 def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
