@@ -225,10 +225,33 @@ def _row(name: str, case: str, count: int, excess: dict, change: float, ratio: f
           f"{shown}{ratio:7.2f}")
 
 
+def _in_window(segments: NDArray[np.complex128], mesh) -> NDArray[np.complex128]:
+    """The parts of segments (area coordinates) inside the rectangle a result's mesh
+    covers (a cropped result's mesh covers its window: ``Mesh.origin``), as many rows
+    (a segment wholly outside keeps its row, collapsed onto the window's corner, and
+    measures 0)."""
+    corner = complex(mesh.origin)
+    low = np.array([corner.real, corner.imag])
+    high = low + np.array([mesh.width, mesh.height])
+    clipped = segments.copy()
+    for k, (p, q) in enumerate(segments):  # a few segments: a loop is fine
+        start, stop = 0.0, 1.0
+        for axis, (a, b) in enumerate(((p.real, q.real), (p.imag, q.imag))):
+            if a == b:
+                if not low[axis] <= a <= high[axis]:
+                    start, stop = 1.0, 0.0
+                continue
+            t0, t1 = sorted(((low[axis] - a) / (b - a), (high[axis] - a) / (b - a)))
+            start, stop = max(start, t0), min(stop, t1)
+        clipped[k] = (p + start * (q - p), p + stop * (q - p)) if start < stop else corner
+    return clipped
+
+
 def _plain(result) -> NDArray[np.complex128]:
-    """The mesh under the plain resize to the result's size (a straight line's own map)."""
+    """The mesh under the plain resize to the result's size (a straight line's own map;
+    of its window, when cropped)."""
     height, width = result.image.shape[:2]
-    vertices = result.mesh.vertices
+    vertices = result.mesh.vertices - result.mesh.origin
     return (vertices.real * width / result.mesh.width
             + 1j * vertices.imag * height / result.mesh.height)
 
@@ -275,10 +298,14 @@ def main() -> None:
             results, seconds = _timed(image, target, args.runs, **options)
             area = segments + (0.5 + 0.5j)  # pixel centres -> area coordinates
             labels = label_image(Scene(name, image, tuple(masks)))
-            own = line_bending(results["none"].mesh, _plain(results["none"]), area)
             excess, proportion = {}, {}
             for key, result in results.items():
-                excess[key] = line_bending(result.mesh, result.deformed, area) - own
+                # A plain resize keeps the drawing straight: its own deviation, 0 up to
+                # the barycentric interpolant's rounding, is measured on the same part
+                # (the window, when cropped) and subtracted.
+                seen = _in_window(area, result.mesh)
+                own = line_bending(result.mesh, _plain(result), seen)
+                excess[key] = line_bending(result.mesh, result.deformed, seen) - own
                 after = warped_labels(result, labels)
                 proportion[key] = np.array([proportion_change(labels == k, after == k)
                                             for k in range(1, len(masks) + 1)])

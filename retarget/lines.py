@@ -505,8 +505,10 @@ def line_operator(
     owner = np.repeat(np.arange(seg.shape[0]), counts)
     t = (np.arange(start[-1]) - start[owner]) / (counts[owner] - 1)
     points = seg[owner, 0] + t * (seg[owner, 1] - seg[owner, 0])
-    # Keep samples on the mesh when an endpoint sits on the image border.
-    points = np.clip(points.real, 0, mesh.width) + 1j * np.clip(points.imag, 0, mesh.height)
+    # Keep samples on the mesh when an endpoint sits on the border of its rectangle.
+    corner = complex(mesh.origin)
+    points = (np.clip(points.real, corner.real, corner.real + mesh.width)
+              + 1j * np.clip(points.imag, corner.imag, corner.imag + mesh.height))
     if points.size == 0:
         return sp.csr_matrix((0, mesh.vertices.shape[0])), start, points
     rows = point_constraints(mesh, points, points, coordinates).operator

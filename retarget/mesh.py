@@ -87,7 +87,8 @@ _LOCATE_TOLERANCE = 1e-9
 
 @dataclass(frozen=True, eq=False)
 class Mesh:
-    """A polygon mesh covering the rectangle ``[0, width] x [0, height]``.
+    """A polygon mesh covering the rectangle ``[0, width] x [0, height]`` (moved by
+    ``origin``).
 
     Attributes
     ----------
@@ -106,6 +107,10 @@ class Mesh:
         Edge length of every face.
     width, height : float
         The rectangle covered.
+    origin : complex
+        Its corner: the mesh covers ``origin + [0, width] x [0, height]``. 0, except for
+        the mesh of a cropped :class:`~retarget.pipeline.RetargetResult`, which covers
+        its window of the source.
     """
 
     vertices: NDArray[np.complex128]
@@ -116,6 +121,7 @@ class Mesh:
     edge: float
     width: float
     height: float
+    origin: complex = 0j
 
     @property
     def sides(self) -> int:

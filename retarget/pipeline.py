@@ -128,7 +128,7 @@ class RetargetResult:
         The importance map at its working resolution (covering the whole input).
     mesh : Mesh
         The source mesh, in area coordinates (image ``[0, W] x [0, H]``); when cropped,
-        it covers the kept window only.
+        it covers the kept window only (its ``origin`` the window's corner).
     deformed : (V,) complex array
         Deformed vertices, in area coordinates of the output (``[0, W'] x [0, H']``).
     weights : (F,) float array
@@ -920,7 +920,8 @@ def _cropped(
                    "crop_source": (start, stop)}
     return dataclasses.replace(
         result, importance=importance,
-        mesh=dataclasses.replace(result.mesh, vertices=result.mesh.vertices + offset),
+        mesh=dataclasses.replace(result.mesh, vertices=result.mesh.vertices + offset,
+                                 origin=result.mesh.origin + offset),
         crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
         timings=dict(result.timings), lines=result.lines + offset,
     )

@@ -90,6 +90,24 @@ def test_fixed_boundary_uses_no_lines():
     assert result.lines.shape == (0, 2)
 
 
+def test_a_cropped_result_s_lines_measure_as_reported():
+    """The mesh of a cropped result covers its window of the source (Mesh.origin):
+    line_bending of the reported segments on it gives the reported bending. Before the
+    origin, samples were clipped to [0, window width] and came out up to 15 px off
+    (bench/lines.py's random scene 4 at 640 x 480, cut to columns 38-358)."""
+    from conftest import bench_module
+
+    _, image, _, _ = next(bench_module("lines").random_scenes(640, 480, range(4, 5)))
+    result = run(image, aspect="9:16", crop="auto", lines="auto")
+    start, stop = result.diagnostics["crop_source"]
+    assert start > 0 and result.lines.shape[0] >= 1
+    assert result.mesh.origin == start
+    assert np.all((result.lines.real >= start - 1e-9) & (result.lines.real <= stop + 1e-9))
+    assert np.allclose(result.line_bending,
+                       line_bending(result.mesh, result.deformed, result.lines),
+                       rtol=1e-9, atol=1e-9)
+
+
 def test_a_crop_reports_lines_in_source_coordinates():
     image = lines_scene(2)
     result = run(image, aspect="9:16", crop=0.4, lines="auto")
