@@ -4,8 +4,9 @@ A conformal warp bends lines: a horizon or a pole passing near a salient object 
 several pixels where the squeeze concentrates beside the object. This module
 
 1. finds the long straight segments of the working image (:func:`detect_lines`: OpenCV's
-   line segment detector, collinear pieces merged, segments inside important objects
-   dropped: the face weights already keep those), and
+   line segment detector, collinear pieces merged, extended along their own edge
+   (:func:`extend_along_edges`), segments inside important objects dropped: the face
+   weights already keep those), and
 2. adds a quadratic penalty on their bending to the energy (:func:`line_energy_matrix`),
    so the solve stays one linear system, and
 3. measures how far each segment's image departs from a straight line
@@ -50,6 +51,11 @@ symmetric PSD ``(2V, 2V)`` matrix on ``[Re w; Im w]`` (the real form in which
 :mod:`retarget.solve` solves the sliding border), ``R^T R`` for the rows ``R`` above.
 Being PSD, it cannot create a null direction: the null space of the sum is the
 intersection of the null spaces, so the constrained system stays non-singular.
+
+With the term, the faces of objects weigh :data:`OBJECT_BOOST` times more
+(:func:`retarget.pipeline.base_face_weights`): the term stiffens the background along
+every line, and objects, which the face weights exist to keep, would otherwise be the
+part of the energy that gives way.
 """
 
 from __future__ import annotations

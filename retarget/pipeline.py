@@ -382,11 +382,15 @@ def retarget(
         of weight ``line_weight`` in the energy (:mod:`retarget.lines`); the result's
         ``lines`` and ``line_bending`` report them. The term is real linear, so it needs
         the real solve of ``boundary="sliding"``: with ``"fixed"`` no lines are used.
-        ``"none"`` by default: on ``bench/lines.py`` the term brings the lines of photos
-        from 4-6 px of bending to about 1 px, but on its generated scenes a third of the
-        drawn lines stay over 1 px (beside and through objects), an object beside a line
-        may change up to 0.12 more in proportion, and the call takes about 20 % more time
-        (the issue's targets are 1 px, 0.01 and 15 %).
+        While lines are kept, the faces of objects weigh
+        :data:`~retarget.lines.OBJECT_BOOST` times more (the term stiffens the
+        background; see :func:`base_face_weights`). ``"none"`` by default: on
+        ``bench/lines.py`` the term brings the lines of photos from 4-6 px of bending to
+        under 1 px, but on its generated scenes (640 px, the warp alone) 25 of 144 drawn
+        lines stay over 1 px (mostly at 4:3 -> 9:16, where the fold-over rounds bend
+        them), 12 of 60 scenes have an object worse by over 0.01 in proportion (at most
+        0.05), and the call takes about 1.7 times as long (the issue's targets are 1 px,
+        0.01 and 15 %).
     line_min_length : float
         Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
     line_weight : float
