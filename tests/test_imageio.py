@@ -521,6 +521,71 @@ def test_jpeg_exif_orientation_6_is_rotated_clockwise():
     assert np.abs(decoded.image[2, -2].astype(int) - (255, 0, 0)).max() < 12
 
 
+def pillow_decoded(data: bytes) -> np.ndarray:
+    """Pillow's own pixels of a file, upright (its Image.open, load and EXIF transpose)."""
+    with Image.open(io.BytesIO(data)) as im:
+        return np.asarray(ImageOps.exif_transpose(im))
+
+
+JPEG_VARIANTS = [
+    ("gray", {"quality": 90}),
+    ("rgb 4:2:0", {"quality": 85, "subsampling": 2}),
+    ("rgb 4:2:2", {"quality": 85, "subsampling": 1}),
+    ("rgb 4:4:4", {"quality": 95, "subsampling": 0}),
+    ("progressive", {"quality": 80, "progressive": True}),
+    ("optimized", {"quality": 75, "optimize": True}),
+    ("restart markers", {"quality": 90, "restart_marker_blocks": 4}),
+]
+
+
+@pytest.mark.parametrize(("name", "params"), JPEG_VARIANTS, ids=[v[0] for v in JPEG_VARIANTS])
+def test_complete_jpegs_decode_by_opencv_to_pillow_s_pixels(name, params, monkeypatch):
+    """A complete gray or YCbCr JPEG takes OpenCV's decoder (two thirds of Pillow's
+    time), which gives exactly Pillow's pixels, for every layout Pillow writes."""
+    photo = skimage.data.chelsea()[:150, :210]
+    image = Image.fromarray(photo).convert("L") if name == "gray" else Image.fromarray(photo)
+    data = pil_bytes(image, "JPEG", **params)
+    used = []
+    original = imageio._decode_jpeg_opencv
+    monkeypatch.setattr(imageio, "_decode_jpeg_opencv",
+                        lambda *args, **kwargs: used.append(1) or original(*args, **kwargs))
+    decoded = decode_image(data)
+    assert used == [1]
+    assert decoded.image.dtype == np.uint8 and decoded.mode == image.mode
+    assert np.array_equal(decoded.image, pillow_decoded(data))
+
+
+@pytest.mark.parametrize("orientation", [3, 6, 8])
+def test_opencv_jpeg_decoding_applies_the_exif_orientation_once(orientation):
+    stored = skimage.data.astronaut()[:64, :96]
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    data = pil_bytes(Image.fromarray(stored), "JPEG", quality=92, exif=exif)
+    decoded = decode_image(data)
+    assert decoded.orientation == orientation
+    assert np.array_equal(decoded.image, pillow_decoded(data))
+
+
+def test_jpegs_that_do_not_end_with_the_marker_take_pillow(monkeypatch):
+    """Bytes after the end-of-image marker, or none: Pillow decodes (and raises on the cut
+    file), OpenCV's decoder is not asked."""
+    data = pil_bytes(Image.fromarray(skimage.data.coffee()[:80, :120]), "JPEG", quality=90)
+    monkeypatch.setattr(imageio, "_decode_jpeg_opencv",
+                        lambda *args, **kwargs: pytest.fail("OpenCV decoded"))
+    trailing = decode_image(data + b"trailing bytes")
+    assert np.array_equal(trailing.image, pillow_decoded(data))
+    for cut in (len(data) - 2, len(data) - 1, len(data) // 2):
+        with pytest.raises(CorruptImageError):
+            decode_image(data[:cut])
+
+
+def test_a_cmyk_jpeg_still_takes_pillow(monkeypatch):
+    monkeypatch.setattr(imageio, "_decode_jpeg_opencv",
+                        lambda *args, **kwargs: pytest.fail("OpenCV decoded"))
+    cmyk = Image.fromarray(RNG.integers(0, 256, (8, 8, 4), dtype=np.uint8), "CMYK")
+    assert decode_image(pil_bytes(cmyk, "JPEG", quality=95)).mode == "CMYK"
+
+
 @pytest.mark.parametrize("orientation", range(1, 9))
 def test_all_orientations_match_pillow_exif_transpose(orientation):
     stored = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
