@@ -783,6 +783,11 @@ def _solve_without_foldovers(
        fold-free solution; at t = 1 the weights are uniform (up to the inside fractions)
        and the map is close to the plain stretch.
 
+    A re-solve that fails (weights spread so widely that the system is too ill-conditioned
+    to solve, though the first weights solved) ends the local stiffening, or is skipped
+    among the blends; only the last blend's failure is raised. Rounds count the re-solves
+    that solved.
+
     Every round keeps the sparsity pattern, so the solver refactorises numerically only.
 
     ``solve(weights) -> (deformed, matrix)`` makes every solve of the sequence: by default
@@ -829,16 +834,30 @@ def _solve_without_foldovers(
         touched[faces[folded].ravel()] = True
         around = touched[faces].any(axis=1)
         factor[around] = np.maximum(factor[around], FOLDOVER_STIFFENING)
-        weights = np.minimum(weights * factor, np.maximum(ceiling, weights))
-        deformed, matrix, folded = attempt(weights)
+        stiffer = np.minimum(weights * factor, np.maximum(ceiling, weights))
+        try:
+            deformed, matrix, folded = attempt(stiffer)
+        except ValueError:
+            # The first weights solved, and these weigh the same faces' PSD terms under
+            # the same constraints: singular only in floating point, their spread having
+            # made the system too ill-conditioned (a line term's boosted objects at 3:1,
+            # after eight rounds). Stiffen no further: blend from the last that solved.
+            break
+        weights = stiffer
         rounds += 1
     if not folded.any():
         return deformed, weights, matrix, rounds
     stiffened = weights
     mean = float(np.exp(np.log(stiffened).mean()))
     for t in FOLDOVER_BLENDS:
-        weights = stiffened ** (1.0 - t) * mean**t * np.where(t == 1.0, grid.inside_fraction, 1)
-        deformed, matrix, folded = attempt(weights)
+        trial = stiffened ** (1.0 - t) * mean**t * np.where(t == 1.0, grid.inside_fraction, 1)
+        try:
+            deformed, matrix, folded = attempt(trial)
+        except ValueError:
+            if t == FOLDOVER_BLENDS[-1]:
+                raise
+            continue  # as above; the blends narrow the spread
+        weights = trial
         rounds += 1
         if not folded.any():
             break

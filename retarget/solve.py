@@ -106,6 +106,10 @@ ORDERING_CACHE_SIZE = 16
 #: pipeline's systems 1e-10 needs the fewest refinement steps (2-3): larger ones converge
 #: slowly, smaller ones lose digits in the factorisation.
 LDL_REGULARISATION = 1e-10
+#: Factor by which ``delta`` shrinks when refinement stalls, and how many times at most
+#: (:meth:`_QuasiDefiniteLDL.solve`): a stall is reported only at 1e-4 of the first.
+LDL_TIGHTENING = 100.0
+LDL_TIGHTENINGS = 2
 #: Most iterative refinement steps of an LDL^T solve.
 REFINEMENT_STEPS = 10
 #: Relative residual at which refinement stops. On the pipeline's systems the first LDL^T
@@ -907,24 +911,13 @@ class _QuasiDefiniteLDL:
         q_norm = _row_sum_norm(q_ff) or 1.0
         self._rho = q_norm / self._g_norm**2 if rows else 0.0
         self._delta = LDL_REGULARISATION * (scale or q_norm)
+        self._tightenings = 0
         symbolic = self._symbolic
         if not (symbolic.factor is not None and _same_pattern(
                 (q_ff.indptr, q_ff.indices), symbolic.q_pattern)):
             symbolic.key = _pattern_key(q_ff, self._g)  # the pool's key of the new pattern
             symbolic.assemble(q_ff, self._gram)
-        # P's lower triangle in the order of the symbolic slots, summed into its CSC
-        # entries: the pattern never depends on the values (explicit zeros stay).
-        coupling = self._rho + 1.0 / self._delta if rows else 0.0
-        values = np.bincount(symbolic.slot, weights=np.concatenate([
-            q_ff.data[symbolic.q_lower], coupling * self._gram.data[symbolic.gram_lower],
-        ]), minlength=symbolic.entries)
-        if not symbolic.factorise(values):
-            raise ValueError(
-                "the constrained system is singular (its LDL^T has fewer than "
-                f"{n} positive pivots): check that the constraints are independent and "
-                "pin a similarity on every connected part of the mesh"
-            )
-        self._factored = True
+        self._numeric()
         # A bound of the row-sum norm of [[H, G^T], [G, 0]].
         self.system_norm = self._kkt_norm(q_norm)
         # With an extra term the probe reads the unknowns x alone, against the energy's
@@ -946,6 +939,24 @@ class _QuasiDefiniteLDL:
             raise _vanishing_pivot()
         self.condition = growth * norm
 
+    def _numeric(self) -> None:
+        """CHOLMOD's numeric factorisation of ``P`` for the current ``Q``, rho, delta."""
+        symbolic, q_ff = self._symbolic, self._q
+        # P's lower triangle in the order of the symbolic slots, summed into its CSC
+        # entries: the pattern never depends on the values (explicit zeros stay).
+        coupling = self._rho + 1.0 / self._delta if self._g.shape[0] else 0.0
+        values = np.bincount(symbolic.slot, weights=np.concatenate([
+            q_ff.data[symbolic.q_lower], coupling * self._gram.data[symbolic.gram_lower],
+        ]), minlength=symbolic.entries)
+        if not symbolic.factorise(values):
+            self._factored = False
+            raise ValueError(
+                "the constrained system is singular (its LDL^T has fewer than "
+                f"{self._n} positive pivots): check that the constraints are independent "
+                "and pin a similarity on every connected part of the mesh"
+            )
+        self._factored = True
+
     def _kkt_norm(self, q_norm: float) -> float:
         """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``."""
         return max(q_norm + self._rho * self._gram_norm + self._g_t_norm, self._g_norm)
@@ -960,7 +971,27 @@ class _QuasiDefiniteLDL:
         return np.concatenate([x, (self._g @ x - bottom) / self._delta])
 
     def solve(self, rhs: NDArray) -> NDArray:
-        """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k)."""
+        """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k).
+
+        Refinement contracts the error by about ``delta |(G H^-1 G^T)^-1|`` a step, and
+        that Schur complement's inverse grows with the weights: a heavy line term with
+        faces the fold-over rounds stiffened a thousandfold left it converging by 0.7-0.9
+        a step, and the solve stalled. Then ``delta`` is made :data:`LDL_TIGHTENING`
+        times smaller and ``P`` factorised again (numerically), at most
+        :data:`LDL_TIGHTENINGS` times, before the stall is reported (and SuperLU tried).
+        """
+        while True:
+            try:
+                return self._refined_solve(rhs)
+            except _InaccurateLDL:
+                if self._tightenings >= LDL_TIGHTENINGS or not self._g.shape[0]:
+                    raise
+            self._delta /= LDL_TIGHTENING
+            self._tightenings += 1
+            self._numeric()
+
+    def _refined_solve(self, rhs: NDArray) -> NDArray:
+        """:meth:`solve` at the current ``delta``."""
         if not self._factored:
             raise ValueError("the last refactorisation failed: the system is singular")
         rhs = np.asarray(rhs, dtype=np.float64)

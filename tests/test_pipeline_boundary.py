@@ -103,3 +103,38 @@ def test_fold_over_rounds_probe_again_only_past_the_weight_spread(monkeypatch):
     fresh = ConformalSolver(conformal_energy_matrix(grid, "mean_value", stiffer),
                             sliding_border(grid, width, height)).solve()
     assert np.abs(within - fresh).max() < 1e-9 * np.abs(fresh).max()
+
+
+def test_a_round_too_ill_conditioned_to_solve_ends_the_stiffening(monkeypatch):
+    """A re-solve that fails (the rounds' weights spread too widely for the system to be
+    solved, though the first weights solved) ends the local stiffening: the blends start
+    from the last weights that solved, the call does not fail. A first solve that fails
+    is the problem's own and is raised."""
+    grid, weights, width, height = pipeline_problem("coffee", "9:16")
+    constraints = sliding_border(grid, width, height)
+    real = pipeline._refactoring_solve(grid, "mean_value", constraints)
+    calls = []
+
+    def failing_second(trial):
+        calls.append(trial.copy())
+        if len(calls) == 2:
+            raise ValueError("the constrained system is singular (simulated)")
+        return real(trial)
+
+    deformed, final, _, rounds = pipeline._solve_without_foldovers(
+        grid, "mean_value", weights, constraints, width, height, solve=failing_second)
+    assert len(calls) >= 3  # the failed round, then at least one blend
+    assert np.all(np.isfinite(deformed))
+    # The blends are of the first weights: the failed round's were never kept.
+    mean = float(np.exp(np.log(weights).mean()))
+    blends = [weights ** (1 - t) * mean ** t * (grid.inside_fraction if t == 1.0 else 1)
+              for t in pipeline.FOLDOVER_BLENDS]
+    assert any(np.allclose(final, blend, rtol=1e-12) for blend in blends)
+    assert rounds == len(calls) - 2  # re-solves that solved
+
+    def failing_first(trial):
+        raise ValueError("the constrained system is singular")
+
+    with pytest.raises(ValueError, match="singular"):
+        pipeline._solve_without_foldovers(
+            grid, "mean_value", weights, constraints, width, height, solve=failing_first)

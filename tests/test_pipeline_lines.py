@@ -244,6 +244,22 @@ def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
     assert len(made) == 2
 
 
+def test_a_strong_squeeze_with_lines_and_a_protected_face_still_solves():
+    """skimage's astronaut at 337 px (16 bits) to 3:1 with lines: the objects' boost of
+    the line term lets the fold-over rounds stiffen the folded faces to 16 times the
+    boosted face, and the eighth round's system was too ill-conditioned to solve (a
+    condition estimate of 1.7e13): the call raised it as singular. The rounds now stop
+    stiffening there and blend from the last weights that solved."""
+    from skimage import data
+
+    image = cv2.resize(data.astronaut(), (337, 337), interpolation=cv2.INTER_AREA)
+    result = run(image.astype(np.uint16) * 257, aspect="3:1", crop="none", lines="auto")
+    assert result.lines.shape[0] >= 1
+    assert result.diagnostics["stiffening_rounds"] >= 8
+    assert result.diagnostics["flipped_faces"] == 0
+    assert np.abs(result.line_bending).max() < np.inf
+
+
 def test_the_heaviest_line_weight_allowed_solves_a_photo():
     """camera at 3:4 with line_weight=MAX_WEIGHT: the condition probe once read such
     well-posed systems as singular (from a weight of 2048), since the heavy term inflates

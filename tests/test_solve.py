@@ -893,6 +893,43 @@ def test_refinement_converges_as_fast_with_a_line_term(monkeypatch):
         assert relative_error(solution, expected) < max(1e-9, kappa * np.finfo(float).eps)
 
 
+@pytest.mark.parametrize("stalls", [1, 2, 3])
+def test_a_stalled_refinement_tightens_the_regularisation_before_giving_ldl_up(
+        monkeypatch, stalls):
+    """When refinement stalls (as the fold-over rounds made it on a line term's photo at
+    3:1, converging by 0.7-0.9 a step: tests/test_pipeline_lines.py has that call), delta
+    is made LDL_TIGHTENING times smaller and P refactorised numerically, up to
+    LDL_TIGHTENINGS times; the answer is the untightened one's. A stall beyond that
+    gives LDL^T up for SuperLU, as before. The stall is simulated here: its numerical
+    trigger needs the photo's system."""
+    from retarget.constraints import sliding_border
+    from retarget.solve import LDL_TIGHTENING, LDL_TIGHTENINGS, _InaccurateLDL, _QuasiDefiniteLDL
+
+    mesh = regular_mesh("hexagon", 60.0, 40.0, 8.0)
+    constraints = sliding_border(mesh, 36.0, 40.0, FAMILY)
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 97))
+    expected = ConformalSolver(matrix, constraints, probe=False).solve()
+    original = _QuasiDefiniteLDL._refined_solve
+    deltas = []
+
+    def stalling(self, rhs):
+        deltas.append(self._delta)
+        if len(deltas) <= stalls:
+            raise _InaccurateLDL("refinement stalled")
+        return original(self, rhs)
+
+    monkeypatch.setattr(_QuasiDefiniteLDL, "_refined_solve", stalling)
+    solver = ConformalSolver(matrix, constraints, probe=False)
+    solution = solver.solve()
+    assert relative_error(solution, expected) < 1e-9
+    if stalls <= LDL_TIGHTENINGS:
+        assert solver.method == "ldl"
+        assert deltas == pytest.approx(
+            [deltas[0] / LDL_TIGHTENING**k for k in range(stalls + 1)], rel=1e-12)
+    else:
+        assert solver.method == "lu"  # the last stall gave LDL^T up for SuperLU
+
+
 def test_the_probe_sees_through_a_heavy_line_term():
     """With an extra term the condition probe reads the unknowns against the energy's
     scale: a term 1e4 times the energy's weight (a line through the mesh) is well posed
