@@ -258,14 +258,19 @@ def test_stiffened_factorisations_are_held_and_recycled(photo, monkeypatch):
     assert new == interactive.FACTORISATIONS - 1 - rounds and refactored > 0
 
 
-def test_update_to_a_new_size_rebuilds_the_line_term(photo):
+@pytest.mark.parametrize("floor", [0.05, "auto"])
+def test_update_to_a_new_size_rebuilds_the_line_term(photo, floor):
     # The bending term measures across each line's plainly stretched direction, so a new
-    # output size is a new energy: the update must equal a fresh call at that size.
-    options = {"lines": "auto", "floor": 0.05}
+    # output size is a new energy: the update must equal a fresh call at that size. With
+    # floor="auto" the new size's floor makes new base weights, the objects' boost of the
+    # line term (lines.OBJECT_BOOST) in them as a fresh call has it.
+    options = {"lines": "auto", "floor": floor}
     editor = Retargeter(photo, size=(72, 128), **options)
     assert editor.result.lines.shape[0] > 0
+    assert (editor.result.face_importance >= 0.5).any()  # boosted faces
     moved = [((64, 64), (50, 60))]
-    for size in ((96, 128), (72, 128)):
+    # 120 x 128 has a floor of its own (0.019 against 0.005): new base weights.
+    for size in ((120, 128), (72, 128)):
         updated = editor.update(moved, size=size)
         fresh = retarget(photo, size=size, points=moved, crop="none", **options)
         assert_same_as_fresh(updated, fresh)
