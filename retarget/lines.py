@@ -283,9 +283,8 @@ def extend_along_edges(
     detector's thresholds, :data:`CANNY_LOW`, :data:`CANNY_HIGH`) lies within
     :data:`EXTEND_ACROSS` pixels across the segment and its gradient is within
     ``max_angle`` of the segment's normal (an edge of the segment's orientation, not
-    texture crossing it). The end moves to the
-    last supported step before a run of more than ``max_gap`` unsupported ones, the image
-    border, or ``reach`` of the longer side.
+    texture crossing it). The end moves to the last supported step before a run of more
+    than ``max_gap`` unsupported ones, the image border, or ``reach`` of the longer side.
 
     The detector's pieces stop a few pixels short of a line's ends, and a line crossing
     another or passing over texture of its own contrast is cut into pieces too short to
@@ -342,11 +341,12 @@ def extend_along_edges(
     supported = np.zeros(centre.shape, dtype=bool)
     for across in range(-EXTEND_ACROSS, EXTEND_ACROSS + 1):  # a few offsets, not pixels
         point = centre + across * normal
-        col = np.clip(np.rint(point.real).astype(np.intp), 0, cols - 1)
-        row = np.clip(np.rint(point.imag).astype(np.intp), 0, rows - 1)
+        col, row = np.rint(point.real).astype(np.intp), np.rint(point.imag).astype(np.intp)
+        within = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+        col, row = np.clip(col, 0, cols - 1), np.clip(row, 0, rows - 1)
         x, y = gx[row, col], gy[row, col]
         aligned = np.abs(x * normal.real + y * normal.imag) >= cosine * np.hypot(x, y)
-        supported |= edges[row, col] & aligned
+        supported |= within & edges[row, col] & aligned
     supported &= inside
     # The first step starting a run of max_gap + 1 misses (or leaving the image) stops the
     # extension; past the steps counts as a miss.
