@@ -257,7 +257,8 @@ def map_pixel_faces(mesh, shape: tuple[int, int]) -> NDArray[np.intp]:
     Parameters
     ----------
     mesh : Mesh
-        In the image's pixel coordinates (``mesh.width`` x ``mesh.height``).
+        In the image's pixel coordinates: its rectangle ``mesh.origin + [0, mesh.width]
+        x [0, mesh.height]`` (``origin`` 0 but for a cropped result's mesh).
     shape : (rows, cols)
         Size of an importance map covering the same image rectangle.
 
@@ -281,12 +282,13 @@ def map_pixel_faces(mesh, shape: tuple[int, int]) -> NDArray[np.intp]:
     digest = hashlib.blake2b(vertices, digest_size=16)
     digest.update(faces)
     key = (digest.digest(), faces.shape, faces.dtype.str, float(mesh.width),
-           float(mesh.height), rows, cols)
+           float(mesh.height), complex(mesh.origin), rows, cols)
     known = _PIXEL_FACES.get(key)
     if known is not None:
         return known
-    x = (np.arange(cols) + 0.5) * (mesh.width / cols)
-    y = (np.arange(rows) + 0.5) * (mesh.height / rows)
+    corner = complex(mesh.origin)
+    x = corner.real + (np.arange(cols) + 0.5) * (mesh.width / cols)
+    y = corner.imag + (np.arange(rows) + 0.5) * (mesh.height / rows)
     located = locate(mesh, (x[None, :] + 1j * y[:, None]).ravel())
     located.flags.writeable = False
     _PIXEL_FACES.put(key, located)
@@ -306,7 +308,7 @@ def mean_importance_per_face(mesh, importance: ArrayLike,
     Parameters
     ----------
     mesh : Mesh
-        In the image's pixel coordinates (``mesh.width`` x ``mesh.height``).
+        In the image's pixel coordinates (its rectangle, as :func:`map_pixel_faces`).
     importance : (r, c) array
         The importance map at any resolution covering the same image rectangle; map
         pixel centres are mapped onto the image, located in the mesh in O(1) each and
@@ -337,7 +339,7 @@ def mean_importance_per_face(mesh, importance: ArrayLike,
     mean = np.divide(total, count, out=np.zeros_like(total), where=count > 0)
     empty = np.flatnonzero(count == 0)
     if empty.size:
-        centre = mesh.vertices[mesh.faces[empty]].mean(axis=1)
+        centre = mesh.vertices[mesh.faces[empty]].mean(axis=1) - complex(mesh.origin)
         c = np.clip(np.floor(centre.real / sx).astype(np.intp), 0, cols - 1)
         r = np.clip(np.floor(centre.imag / sy).astype(np.intp), 0, rows - 1)
         mean[empty] = imp[r, c]

@@ -108,6 +108,30 @@ def test_a_cropped_result_s_lines_measure_as_reported():
                        rtol=1e-9, atol=1e-9)
 
 
+def test_a_cropped_result_s_mesh_reads_its_window_s_importance_as_at_the_origin():
+    """map_pixel_faces and mean_importance_per_face take a map over the mesh's own
+    rectangle (Mesh.origin): the cropped result's mesh gives what the same mesh moved back
+    to the origin gives."""
+    import dataclasses
+
+    from conftest import bench_module
+
+    from retarget.importance import map_pixel_faces, mean_importance_per_face
+
+    _, image, _, _ = next(bench_module("lines").random_scenes(640, 480, range(4, 5)))
+    result = run(image, aspect="9:16", crop="auto", lines="auto")
+    assert result.mesh.origin != 0
+    start, stop = result.diagnostics["crop_source"]
+    columns = result.importance.shape[1]
+    window = result.importance[:, round(start * columns / 640):round(stop * columns / 640)]
+    moved_back = dataclasses.replace(result.mesh, vertices=result.mesh.vertices
+                                     - result.mesh.origin, origin=0j)
+    assert np.array_equal(map_pixel_faces(result.mesh, window.shape),
+                          map_pixel_faces(moved_back, window.shape))
+    assert np.array_equal(mean_importance_per_face(result.mesh, window),
+                          mean_importance_per_face(moved_back, window))
+
+
 def test_a_crop_reports_lines_in_source_coordinates():
     image = lines_scene(2)
     result = run(image, aspect="9:16", crop=0.4, lines="auto")
