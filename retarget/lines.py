@@ -319,7 +319,7 @@ def extend_along_edges(
     if not (_is_number(reach) and 0 <= reach < math.inf):
         raise ValueError(f"reach must be a finite fraction >= 0, got {reach!r}")
     length = np.abs(seg[:, 1] - seg[:, 0])
-    seg = seg.copy()
+    seg = seg.copy()  # the caller's array is never written
     steps = math.ceil(reach * max(gray.shape))
     if seg.shape[0] == 0 or steps == 0:
         return seg
@@ -330,10 +330,9 @@ def extend_along_edges(
     edges = cv2.Canny(gray, CANNY_LOW, CANNY_HIGH) > 0
     unit = np.where(length > 0, (seg[:, 1] - seg[:, 0]) / np.maximum(length, 1e-12), 1.0)
     # (N, 2) ends moving outwards: the first against the segment, the second along it.
-    starts = seg.copy()
     outwards = np.stack([-unit, unit], axis=1)
     step = np.arange(1, steps + 1)
-    centre = starts[..., None] + step * outwards[..., None]  # (N, 2, steps)
+    centre = seg[..., None] + step * outwards[..., None]  # (N, 2, steps)
     normal = (1j * unit)[:, None, None]
     inside = ((centre.real >= -0.5) & (centre.real <= cols - 0.5)
               & (centre.imag >= -0.5) & (centre.imag <= rows - 0.5))
@@ -358,7 +357,7 @@ def extend_along_edges(
     broken |= ~inside
     stop = np.where(broken.any(axis=-1), broken.argmax(axis=-1), steps)
     reached = np.where(supported & (np.arange(steps) < stop[..., None]), step, 0).max(axis=-1)
-    extended = starts + reached * outwards
+    extended = seg + reached * outwards
     moved = length > 0
     seg[moved] = extended[moved]
     return seg
