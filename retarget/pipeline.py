@@ -618,8 +618,16 @@ def _rendered(
 
 #: Most rounds of local stiffening before blending the weights towards uniform.
 FOLDOVER_ROUNDS = 8
-#: Factor on the weight of a folded face and its neighbours each round.
-FOLDOVER_STIFFENING = 4.0
+#: Factor on the weight of a folded face and its neighbours each round. A folded face
+#: itself (negative area) also counts as about to fold, so it takes
+#: :data:`FOLDOVER_NEAR_STIFFENING`; this is what its neighbours take. Over the 18 photos of
+#: ``bench/pipeline.py --photos survey`` at the four aspect changes, 4 / 3 / 2 / 1.5 took
+#: 186 / - / 171 / - rounds at 1 MP and 191 / 168 / 169 / 173 at 0.3 MP, with an
+#: importance-weighted distortion and shrinking (:func:`retarget.crop.warp_score`) of
+#: 0.51 / 0.47 / 0.44 / 0.44 on average at 0.3 MP (0.51 -> 0.43 at 1 MP, 36 photo cases
+#: better by 5% or more, 3 worse): stiffening the neighbours hard pushed the squeeze into
+#: the next ring and into the important faces.
+FOLDOVER_STIFFENING = 2.0
 #: Faces squeezed under this fraction of the plain stretch's area are about to fold.
 FOLDOVER_NEAR_AREA = 0.25
 #: Most a face about to fold is stiffened by in one round (by ``NEAR_AREA / area ratio``).

@@ -138,3 +138,48 @@ def test_a_round_too_ill_conditioned_to_solve_ends_the_stiffening(monkeypatch):
     with pytest.raises(ValueError, match="singular"):
         pipeline._solve_without_foldovers(
             grid, "mean_value", weights, constraints, width, height, solve=failing_first)
+
+
+
+def test_a_round_stiffens_a_fold_more_than_its_neighbours():
+    """One round's factors: a relevant folded face (negative area, so also about to fold)
+    takes FOLDOVER_NEAR_STIFFENING; a face sharing a vertex with it takes at least
+    FOLDOVER_STIFFENING (more if it is about to fold, or in the band's light half); no
+    face loses weight or goes past the ceiling."""
+    grid, weights, width, height = pipeline_problem("coffee", "9:16")
+    constraints = sliding_border(grid, width, height)
+    real = pipeline._refactoring_solve(grid, "mean_value", constraints)
+    trials, solutions = [], []
+
+    def solve(trial):
+        trials.append(trial.copy())
+        deformed, matrix = real(trial)
+        solutions.append(deformed)
+        return deformed, matrix
+
+    pipeline._solve_without_foldovers(grid, "mean_value", weights, constraints, width, height,
+                                      solve=solve)
+    assert len(trials) >= 2
+    faces = grid.faces
+    folded = pipeline._relevant_folds(solutions[0][faces], width, height)
+    factor = trials[1] / trials[0]
+    ceiling = pipeline.FOLDOVER_MAX_WEIGHT * weights.max()
+    free = trials[1] < ceiling * (1 - 1e-12)
+    assert (folded & free).sum() >= 5
+    assert np.allclose(factor[folded & free], pipeline.FOLDOVER_NEAR_STIFFENING)
+    touched = np.zeros(grid.vertices.shape[0], dtype=bool)
+    touched[faces[folded].ravel()] = True
+    plain_area = (width / grid.width) * (height / grid.height) * signed_area(
+        grid.vertices[faces])
+    ratio = signed_area(solutions[0][faces]) / plain_area
+    near = np.where(ratio < pipeline.FOLDOVER_NEAR_AREA, np.minimum(
+        pipeline.FOLDOVER_NEAR_AREA / np.maximum(ratio, 1e-12),
+        pipeline.FOLDOVER_NEAR_STIFFENING), 1.0)
+    around = touched[faces].any(axis=1) & ~folded & free
+    assert around.sum() >= 5
+    expected = np.maximum(near[around], pipeline.FOLDOVER_STIFFENING)
+    in_band = np.maximum(expected, pipeline.FOLDOVER_BAND_STIFFENING)
+    assert np.all(np.isclose(factor[around], expected) | np.isclose(factor[around], in_band))
+    # Not all of them are about to fold: some take the neighbours' own factor.
+    assert np.isclose(factor[around], pipeline.FOLDOVER_STIFFENING).any()
+    assert factor.min() >= 1.0 - 1e-12 and trials[1].max() <= max(ceiling, weights.max())

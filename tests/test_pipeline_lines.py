@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from retarget import retarget
+from retarget import pipeline, retarget
 from retarget.lines import line_bending
 
 #: The drawn lines of :func:`lines_scene` at 320 x 240, pixel centres.
@@ -268,14 +268,17 @@ def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
     assert len(made) == 2
 
 
-def test_a_strong_squeeze_with_lines_and_a_protected_face_still_solves():
+def test_a_strong_squeeze_with_lines_and_a_protected_face_still_solves(monkeypatch):
     """skimage's astronaut at 337 px (16 bits) to 3:1 with lines: the objects' boost of
     the line term lets the fold-over rounds stiffen the folded faces to 16 times the
     boosted face, and the eighth round's system was too ill-conditioned to solve (a
     condition estimate of 1.7e13): the call raised it as singular. The rounds now stop
-    stiffening there and blend from the last weights that solved."""
+    stiffening there and blend from the last weights that solved. The neighbours of a
+    fold were stiffened 4 times a round then (2 now, which needs 7 rounds here and stays
+    clear of it): the failing sequence is replayed with 4."""
     from skimage import data
 
+    monkeypatch.setattr(pipeline, "FOLDOVER_STIFFENING", 4.0)
     image = cv2.resize(data.astronaut(), (337, 337), interpolation=cv2.INTER_AREA)
     result = run(image.astype(np.uint16) * 257, aspect="3:1", crop="none", lines="auto")
     assert result.lines.shape[0] >= 1
