@@ -89,6 +89,7 @@ def clear_size_caches() -> None:
         solve._SYMBOLIC.clear()
     solve._BLOCKS.clear()
     pipeline._PROBES.clear()
+    pipeline._SOLVERS.clear()
 
 
 def time_case(image: np.ndarray, aspect: str, runs: int, crop: str,

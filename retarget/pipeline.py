@@ -24,6 +24,7 @@ import copy
 import dataclasses
 import functools
 import math
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -520,21 +521,23 @@ def retarget(
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     base_weights = weights
+    weighted_solve = _refactoring_solve(
+        grid, coordinates, constraints, line_matrix,
+        # The line term's first solve is of the border alone: with handles the
+        # constraints differ, and a solver of its own is made.
+        line_solver if handles is None else None,
+        probe_key=(mesh, cols, rows, edge, out_width, out_height, coordinates,
+                   boundary) if handles is None else None)
     try:
         deformed, weights, matrix, rounds = _solve_without_foldovers(
             grid, coordinates, weights, constraints, float(out_width), float(out_height),
-            line_matrix, _refactoring_solve(
-                grid, coordinates, constraints, line_matrix,
-                # The line term's first solve is of the border alone: with handles the
-                # constraints differ, and a solver of its own is made.
-                line_solver if handles is None else None,
-                probe_key=(mesh, cols, rows, edge, out_width, out_height, coordinates,
-                           boundary) if handles is None else None),
+            line_matrix, weighted_solve,
         )
     except ValueError as error:
         if handles is None:
             raise
         raise ValueError(f"points contradict each other or the border: {error}") from None
+    weighted_solve.release()
     energy = float(np.real(np.vdot(deformed, matrix @ deformed)))
     bending = line_bending(grid, deformed, segments, coordinates)
     timings["solve"] = time.perf_counter() - tic
@@ -663,7 +666,7 @@ def _refactoring_solve(
     line_matrix: sp.csr_matrix | None = None,
     solver: ConformalSolver | None = None,
     probe_key: tuple | None = None,
-) -> WeightedSolve:
+) -> _RefactoringSolve:
     """The default ``solve`` of :func:`_solve_without_foldovers`: one solver, factorised on
     the first call and refactorised numerically on the next ones.
 
@@ -688,38 +691,96 @@ def _refactoring_solve(
         first factorisation skips the condition probe when an earlier job of this
         geometry without a line term probed weights close enough (:func:`_needs_probe`).
         A line term is PSD: it only stiffens the energy, so the unknowns' response (what
-        the probe reads with one) is at most the energy's alone.
+        the probe reads with one) is at most the energy's alone. Without a line term or a
+        given solver, it also names the pool the solver is taken from and given back to
+        (:meth:`_RefactoringSolve.release`).
 
     Returns
     -------
-    solve : callable
+    solve : _RefactoringSolve
         ``solve(weights) -> (deformed, matrix)``.
     """
-    first: NDArray[np.float64] | None = None
+    return _RefactoringSolve(grid, coordinates, constraints, line_matrix, solver, probe_key)
 
-    def solve(weights: NDArray[np.float64]) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
-        nonlocal solver, first
-        matrix = conformal_energy_matrix(grid, coordinates, weights)
-        if first is None:
+
+class _RefactoringSolve:
+    """The callable :func:`_refactoring_solve` returns (see there).
+
+    Without a line term, the first call takes a solver of the geometry ``probe_key`` that
+    an earlier job gave back (:meth:`release`) and refactorises it for its weights,
+    instead of building one: the constraints' products, norms, pattern keys and index maps
+    are the geometry's, so only the numeric work is the job's (a 1 MP solver took
+    6.5 ms to build and solve, 4.6 ms to refactorise and solve: about 2 ms a job, and as
+    much a crop candidate). The refactorisation runs every check a new solver runs: the
+    matrix's, the inertia test, the residual's, and the condition probe as
+    :func:`_needs_probe` decides.
+    """
+
+    def __init__(self, grid: Mesh, coordinates: str, constraints: Constraints,
+                 line_matrix: sp.csr_matrix | None, solver: ConformalSolver | None,
+                 probe_key: tuple | None):
+        self._grid, self._coordinates, self._constraints = grid, coordinates, constraints
+        self._line_matrix, self._solver, self._probe_key = line_matrix, solver, probe_key
+        self._pooled = solver is None and line_matrix is None and probe_key is not None
+        self._first: NDArray[np.float64] | None = None
+
+    def __call__(self, weights: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
+        matrix = conformal_energy_matrix(self._grid, self._coordinates, weights)
+        line_matrix, probe_key = self._line_matrix, self._probe_key
+        if self._first is None:
             probe = _needs_probe(probe_key, weights)
-            if solver is None:
-                solver = ConformalSolver(matrix, constraints, extra=line_matrix, probe=probe)
+            if self._solver is None and self._pooled:
+                self._solver = _take_solver(probe_key)
+            if self._solver is None:
+                self._solver = ConformalSolver(matrix, self._constraints, extra=line_matrix,
+                                               probe=probe)
             else:
-                solver.refactor(matrix, extra=line_matrix, probe=probe)
+                self._solver.refactor(matrix, extra=line_matrix, probe=probe)
             if probe and line_matrix is None:
                 # With a line term the probe reads the unknowns alone (another estimate).
-                _remember_probe(probe_key, weights, solver.condition_estimate)
-            first = weights
+                _remember_probe(probe_key, weights, self._solver.condition_estimate)
+            self._first = weights
         else:
             # Other positive weights of the same energy: singular only if the first was,
             # and conditioned at most the weights' spread worse (ConformalSolver.refactor),
             # so the condition probe runs again only past REWEIGHT_PROBE_SPREAD.
-            ratio = weights / first
-            solver.refactor(matrix, probe=bool(
+            ratio = weights / self._first
+            self._solver.refactor(matrix, probe=bool(
                 ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
-        return solver.solve(), matrix
+        return self._solver.solve(), matrix
 
-    return solve
+    def release(self) -> None:
+        """Give the solver back for the next job of its geometry (call when done with it,
+        after a solve that succeeded). A solver that changed to SuperLU is not kept: the
+        next job starts with LDL^T again."""
+        solver, self._solver = self._solver, None
+        if self._pooled and solver is not None and solver.method == "ldl":
+            _give_back_solver(self._probe_key, solver)
+
+
+#: Solvers given back per geometry (:class:`_RefactoringSolve`): one per job that may run
+#: at once on it (the service's and a batch's workers run one job at a time).
+SOLVERS_PER_GEOMETRY = 2
+_SOLVERS: LockedLRU[list[ConformalSolver]] = LockedLRU(GEOMETRY_CACHE_SIZE)
+_SOLVERS_LOCK = threading.Lock()
+
+
+def _take_solver(key: tuple) -> ConformalSolver | None:
+    """A solver given back for geometry ``key``, removed from the pool, or None."""
+    with _SOLVERS_LOCK:
+        free = _SOLVERS.get(key)
+        return free.pop() if free else None
+
+
+def _give_back_solver(key: tuple, solver: ConformalSolver) -> None:
+    with _SOLVERS_LOCK:
+        free = _SOLVERS.get(key)
+        if free is None:
+            free = []
+            _SOLVERS.put(key, free)
+        if len(free) < SOLVERS_PER_GEOMETRY:
+            free.append(solver)
 
 
 _PROBES: LockedLRU[tuple[NDArray[np.float64], float]] = LockedLRU(GEOMETRY_CACHE_SIZE)

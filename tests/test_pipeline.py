@@ -356,3 +356,49 @@ def test_a_singleton_channel_axis_is_kept(options):
     assert layered.image.shape == (*flat.image.shape, 1)
     np.testing.assert_array_equal(layered.image[..., 0], flat.image)
     np.testing.assert_array_equal(layered.deformed, flat.deformed)
+
+
+def test_the_next_job_of_a_geometry_refactorises_the_last_ones_solver(monkeypatch):
+    """A job gives its solver back, and the next job of the geometry refactorises it
+    instead of building one; the map is the one a new solver gives. A solver that changed
+    to SuperLU is not given back, and the pool keeps SOLVERS_PER_GEOMETRY at most."""
+    from retarget import pipeline, solve
+    from retarget._lru import LockedLRU
+
+    monkeypatch.setattr(pipeline, "_SOLVERS", LockedLRU(pipeline.GEOMETRY_CACHE_SIZE))
+    built = []
+    original = solve.ConformalSolver.__init__
+
+    def counted(self, *args, **kwargs):
+        built.append(self)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(solve.ConformalSolver, "__init__", counted)
+    first = cv2.resize(data.coffee(), (240, 160), interpolation=cv2.INTER_AREA)
+    second = cv2.resize(data.chelsea(), (240, 160), interpolation=cv2.INTER_AREA)
+    retarget(first, aspect="9:16", crop="none")
+    assert len(built) == 1
+    (key, (kept,)), = pipeline._SOLVERS.items()
+    assert kept is built[0]
+    reused = retarget(second, aspect="9:16", crop="none")
+    assert len(built) == 1 and reused.diagnostics["stiffening_rounds"] > 0
+    # The same job with a new solver: the same map.
+    monkeypatch.setattr(pipeline, "_take_solver", lambda key: None)
+    fresh = retarget(second, aspect="9:16", crop="none")
+    assert len(built) == 2
+    np.testing.assert_allclose(reused.deformed, fresh.deformed, rtol=0, atol=1e-9)
+    # Given back twice (two jobs at once would): both kept, a third is not.
+    assert len(pipeline._SOLVERS.get(key)) == pipeline.SOLVERS_PER_GEOMETRY == 2
+    pipeline._give_back_solver(key, built[0])
+    assert len(pipeline._SOLVERS.get(key)) == 2
+    # A solver that changed to SuperLU stays with its job.
+    monkeypatch.setattr(pipeline, "_SOLVERS", LockedLRU(pipeline.GEOMETRY_CACHE_SIZE))
+    rows, cols = reused.image.shape[:2]
+    weighted = pipeline._refactoring_solve(
+        reused.mesh, "mean_value", pipeline.sliding_border(reused.mesh, cols, rows),
+        probe_key=("test",))
+    weighted(reused.base_weights)
+    weighted._solver._core._fall_back_to_lu(solve._InaccurateLDL("simulated stall"))
+    assert weighted._solver.method == "lu"
+    weighted.release()
+    assert pipeline._SOLVERS.get(("test",)) is None
