@@ -23,10 +23,12 @@ What changes what:
   with new values, no factorisation, as long as the first solve folds no face over the
   target.
 - A stiffening round (folds over the target): the energy matrix of the stiffened
-  weights, factorised numerically (:meth:`ConformalSolver.refactor`) unless a
-  factorisation of exactly those weights is held. Up to :data:`FACTORISATIONS` are kept
-  per handle layout, the base weights' always, the others least recently used first
-  out (a drag that stiffens the same faces the same way solves with them again).
+  weights (with ``lines="auto"``, and the line term measured again on the solution
+  before, as a fresh call does), factorised numerically (:meth:`ConformalSolver.refactor`)
+  unless a factorisation of exactly those weights and that term is held. Up to
+  :data:`FACTORISATIONS` are kept per handle layout, the base weights' always, the others
+  least recently used first out (a drag that stiffens the same faces the same way solves
+  with them again).
 - A handle added, removed or moved on the *source*, or an axis freed: new constraint rows,
   so one new factorisation of the base energy matrix (no importance, no mesh); the
   stiffened ones of the old rows are dropped.
@@ -35,6 +37,7 @@ What changes what:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import time
 from collections import OrderedDict
 from typing import Any
@@ -57,10 +60,12 @@ from retarget.lines import line_bending
 from retarget.pipeline import (
     REWEIGHT_PROBE_SPREAD,
     Handles,
+    LineRemeasure,
     PointsLike,
     RetargetResult,
     WeightedSolve,
     _check_image,
+    _measured_line_term,
     _relevant_folds,
     _rendered,
     _singleton_channel,
@@ -69,7 +74,6 @@ from retarget.pipeline import (
     base_face_weights,
     check_points,
     handle_constraints,
-    line_term,
     retarget,
     target_size,
 )
@@ -161,12 +165,13 @@ class Retargeter:
         # (_constraints_for makes it for every size).
         self._line_weight = float(options.get("line_weight", DEFAULT_LINE_WEIGHT))
         self._line_matrix: sp.csr_matrix | None = None
+        self._remeasure: LineRemeasure | None = None
         self._frame_size: tuple[int, int] | None = None
         self._frame: Constraints | None = None
         self._constraints: Constraints | None = None
-        # Factorisations of the current layout by the bytes of their weights, LRU order.
-        self._factors: OrderedDict[bytes, tuple[ConformalSolver, sp.csr_matrix]] = (
-            OrderedDict())
+        # Factorisations of the current layout by their weights and line term
+        # (_factor_key), LRU order, each with its energy matrix, weights and line term.
+        self._factors: OrderedDict[bytes, _Held] = OrderedDict()
         self._layout: tuple | None = None
         self._shrunk: tuple[tuple[int, int], NDArray] | None = None
         self._constraints_for(self._handles, self.size)
@@ -278,16 +283,17 @@ class Retargeter:
         values = (targets, frame.coordinate_values, row_values)
         try:
             if draft:
-                # The weights the last update ended with: the most recently used held
-                # factorisation (the base one after new rows).
-                weights = np.frombuffer(next(reversed(self._factors)), dtype=np.float64).copy()
-                deformed, matrix = self._held_solve(values, made)(weights)
+                # The weights and line term the last update ended with: the most recently
+                # used held factorisation (the base one after new rows).
+                last = self._factors[next(reversed(self._factors))]
+                weights = last.weights.copy()
+                deformed, matrix = self._held_solve(values, made)(weights, last.line_matrix)
                 rounds = 0
             else:
                 deformed, weights, matrix, rounds = _solve_without_foldovers(
                     mesh, self._coordinates, self._base_weights, self._constraints,
                     float(out_size[0]), float(out_size[1]), self._line_matrix,
-                    solve=self._held_solve(values, made),
+                    solve=self._held_solve(values, made), remeasure=self._remeasure,
                 )
         except ValueError as error:
             if handles is None:
@@ -370,14 +376,18 @@ class Retargeter:
         self._floor = floor
         self._factors.clear()
 
-    def _line_term(self, out_size: tuple[int, int]) -> sp.csr_matrix | None:
-        """The prepared call's line-bending term for an output of ``out_size``, as a fresh
-        call makes it (:func:`~retarget.pipeline.line_term`: on the warp of the current
-        frame and base weights)."""
+    def _line_term(self, out_size: tuple[int, int]
+                   ) -> tuple[sp.csr_matrix, LineRemeasure] | None:
+        """The prepared call's line-bending term for an output of ``out_size``, and its
+        remeasure for the fold-over rounds, as a fresh call makes them
+        (:func:`~retarget.pipeline.line_term`: on the warp of the current frame and base
+        weights)."""
         if not self.result.lines.shape[0] or self._line_weight == 0:
             return None
-        return line_term(self.result.mesh, self.result.lines, self._coordinates,
-                         self._line_weight, self._frame, self._base_weights, out_size)
+        matrix, _, remeasure = _measured_line_term(
+            self.result.mesh, self.result.lines, self._coordinates, self._line_weight,
+            self._frame, self._base_weights, out_size)
+        return matrix, remeasure
 
     def _constraints_for(self, handles: Handles | None, out_size: tuple[int, int]) -> bool:
         """Make the constraints of these handles current; True if that factorised anew.
@@ -391,11 +401,11 @@ class Retargeter:
             self._frame = (sliding_border(mesh, width, height, self._coordinates)
                            if self._boundary == "sliding" else
                            stretched_boundary(mesh, width, height))
-            line_matrix = self._line_term(out_size)
-            if line_matrix is not None:
+            term = self._line_term(out_size)
+            if term is not None:
                 # The bending term measures across each line's image in the warp of
                 # this size: a new matrix, factorised afresh.
-                self._line_matrix = line_matrix
+                self._line_matrix, self._remeasure = term
                 self._factors.clear()
             self._frame_size = out_size
         # The rows depend on the handles' sources and on which axes are pinned only.
@@ -415,7 +425,8 @@ class Retargeter:
                 raise
             raise ValueError(f"points contradict each other or the border: {error}") from None
         self._factors.clear()
-        self._factors[self._base_weights.tobytes()] = (solver, self._matrix)
+        self._factors[_factor_key(self._base_weights, self._line_matrix)] = _Held(
+            solver, self._matrix, self._base_weights, self._line_matrix)
         self._constraints, self._layout = constraints, layout
         return True
 
@@ -423,33 +434,57 @@ class Retargeter:
                     ) -> WeightedSolve:
         """The ``solve`` of :func:`~retarget.pipeline._solve_without_foldovers` for these
         constraint values (targets, coordinate values, row values): a held factorisation
-        of the weights if there is one, else the least recently used stiffened one
-        refactorised numerically (or a new solver while fewer than
+        of the weights and line term if there is one, else the least recently used
+        stiffened one refactorised numerically (or a new solver while fewer than
         :data:`FACTORISATIONS` are held). ``made[0]`` counts the factorisations."""
-        base = self._base_weights.tobytes()
+        base = _factor_key(self._base_weights, self._line_matrix)
+        last_line = [self._line_matrix]  # the line term of the last call (None: unchanged)
 
-        def solve(weights: NDArray[np.float64]
+        def solve(weights: NDArray[np.float64], line_matrix: sp.csr_matrix | None = None
                   ) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
-            key = weights.tobytes()
+            if line_matrix is None:
+                line_matrix = last_line[0]
+            last_line[0] = line_matrix
+            key = _factor_key(weights, line_matrix)
             held = self._factors.get(key)
             if held is None:
                 matrix = conformal_energy_matrix(self.result.mesh, self._coordinates,
                                                  weights)
                 stiffened = [k for k in self._factors if k != base]
                 if len(self._factors) < FACTORISATIONS or not stiffened:
-                    solver = ConformalSolver(matrix, self._constraints,
-                                             extra=self._line_matrix)
+                    solver = ConformalSolver(matrix, self._constraints, extra=line_matrix)
                 else:  # out before a failed refactorisation could leave it broken
-                    solver, _ = self._factors.pop(stiffened[0])
+                    old = self._factors.pop(stiffened[0])
+                    solver = old.solver
                     # A positive reweighting of the system it held: the probe as the
                     # pipeline's rounds run it (REWEIGHT_PROBE_SPREAD).
-                    ratio = weights / np.frombuffer(stiffened[0])
-                    solver.refactor(matrix, probe=bool(
+                    ratio = weights / old.weights
+                    solver.refactor(matrix, extra=line_matrix, probe=bool(
                         ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
                 made[0] += 1
-                held = self._factors[key] = (solver, matrix)
+                held = self._factors[key] = _Held(solver, matrix, weights.copy(),
+                                                  line_matrix)
             self._factors.move_to_end(key)
-            solver, matrix = held
-            return solver.solve(*values), matrix
+            return held.solver.solve(*values), held.matrix
 
         return solve
+
+
+@dataclasses.dataclass(frozen=True)
+class _Held:
+    """A held factorisation: its solver, energy matrix, weights and line term."""
+
+    solver: ConformalSolver
+    matrix: sp.csr_matrix
+    weights: NDArray[np.float64]
+    line_matrix: sp.csr_matrix | None
+
+
+def _factor_key(weights: NDArray[np.float64], line_matrix: sp.csr_matrix | None) -> bytes:
+    """The key of a factorisation: its weights' bytes and a digest of its line term's
+    values (every line term of a Retargeter has one pattern, the fold-over rounds'
+    remeasured ones too)."""
+    if line_matrix is None:
+        return weights.tobytes()
+    return weights.tobytes() + hashlib.blake2b(
+        np.ascontiguousarray(line_matrix.data), digest_size=16).digest()

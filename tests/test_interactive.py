@@ -276,10 +276,14 @@ def test_update_to_a_new_size_rebuilds_the_line_term(photo, floor):
         assert_same_as_fresh(updated, fresh)
 
 
+@pytest.mark.parametrize("options", [{}, {"lines": "auto"}])
 def test_draft_updates_solve_once_with_the_weights_the_last_update_ended_with(
-        photo, monkeypatch):
+        photo, monkeypatch, options):
+    # With lines, also with the line term the last update ended with (the rounds measure
+    # it again on each solution).
     size, handle = (72, 128), (64, 64)
-    editor = Retargeter(photo, size=size)
+    editor = Retargeter(photo, size=size, **options)
+    assert editor.result.lines.shape[0] > 0 or not options
     exact = editor.update([(handle, (30, 70))])
     assert exact.diagnostics["stiffening_rounds"] > 0  # the weights were stiffened
     count = FactorisationCount(monkeypatch)
@@ -296,7 +300,8 @@ def test_draft_updates_solve_once_with_the_weights_the_last_update_ended_with(
     assert image_of(moved, handle) == pytest.approx(32.5 + 68.0j, abs=1e-9)
     # Released: the exact update replays the rounds and equals a fresh call.
     final = editor.update([(handle, (32.5, 68.0))])
-    fresh = retarget(photo, size=size, points=[(handle, (32.5, 68.0))], crop="none")
+    fresh = retarget(photo, size=size, points=[(handle, (32.5, 68.0))], crop="none",
+                     **options)
     assert_same_as_fresh(final, fresh)
     with pytest.raises(ValueError, match="draft"):
         editor.update(draft="yes")

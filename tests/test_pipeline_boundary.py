@@ -87,9 +87,9 @@ def test_fold_over_rounds_probe_again_only_past_the_weight_spread(monkeypatch):
     probes = []
     original = ConformalSolver.refactor
 
-    def spy(self, matrix, *, probe=True):
+    def spy(self, matrix, *, probe=True, **options):
         probes.append(probe)
-        return original(self, matrix, probe=probe)
+        return original(self, matrix, probe=probe, **options)
 
     monkeypatch.setattr(ConformalSolver, "refactor", spy)
     solve = pipeline._refactoring_solve(grid, "mean_value", sliding_border(grid, width, height))
@@ -115,7 +115,7 @@ def test_a_round_too_ill_conditioned_to_solve_ends_the_stiffening(monkeypatch):
     real = pipeline._refactoring_solve(grid, "mean_value", constraints)
     calls = []
 
-    def failing_second(trial):
+    def failing_second(trial, line_matrix=None):
         calls.append(trial.copy())
         if len(calls) == 2:
             raise ValueError("the constrained system is singular (simulated)")
@@ -132,7 +132,7 @@ def test_a_round_too_ill_conditioned_to_solve_ends_the_stiffening(monkeypatch):
     assert any(np.allclose(final, blend, rtol=1e-12) for blend in blends)
     assert rounds == len(calls) - 2  # re-solves that solved
 
-    def failing_first(trial):
+    def failing_first(trial, line_matrix=None):
         raise ValueError("the constrained system is singular")
 
     with pytest.raises(ValueError, match="singular"):
@@ -151,7 +151,7 @@ def test_a_round_stiffens_a_fold_more_than_its_neighbours():
     real = pipeline._refactoring_solve(grid, "mean_value", constraints)
     trials, solutions = [], []
 
-    def solve(trial):
+    def solve(trial, line_matrix=None):
         trials.append(trial.copy())
         deformed, matrix = real(trial)
         solutions.append(deformed)

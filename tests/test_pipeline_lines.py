@@ -200,27 +200,41 @@ def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
         assert after - before <= 0.01
 
 
-def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bows():
+def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bows(
+        monkeypatch):
     """bench/lines.py's random scene 1 at 320 x 320 -> 16:9 (lines away from and near two
     disks). Measured across the lines' images under the plain stretch, the warp turns
-    them and their uneven stretch shows across: 3.3 px at most (6.3 before the objects'
+    them and their uneven stretch shows across: 4.7 px at most (6.3 before the objects'
     boost and the weight of 4096); measured across their images in a first solve
-    (line_term), 1.4 px. The pipeline solves with that term."""
+    (line_term), 1.2 px, with the weights the fold-over rounds end with. The rounds
+    measure it again across the images in the solution before each (1.2 px after 4
+    rounds; 1.45 after 6 with the first solve's term throughout): the pipeline's answer
+    is the solve with the last such term."""
     from conftest import bench_module
 
+    from retarget import pipeline
     from retarget.constraints import sliding_border
     from retarget.energy import conformal_energy_matrix
     from retarget.lines import DEFAULT_WEIGHT, line_energy_matrix
     from retarget.pipeline import line_term
     from retarget.solve import ConformalSolver
 
+    solutions = []
+    original = pipeline._RefactoringSolve.__call__
+
+    def recorded(self, weights, line_matrix=None):
+        answer = original(self, weights, line_matrix)
+        solutions.append(answer[0])
+        return answer
+
+    monkeypatch.setattr(pipeline._RefactoringSolve, "__call__", recorded)
     _, image, _, _ = next(bench_module("lines").random_scenes(320, 320, range(1, 2)))
     result = run(image, aspect="16:9", crop="none", lines="auto")
+    rounds = result.diagnostics["stiffening_rounds"]
+    assert rounds >= 2 and len(solutions) == rounds + 1
     mesh, segments = result.mesh, result.lines
     width, height = result.image.shape[1], result.image.shape[0]
     frame = sliding_border(mesh, float(width), float(height))
-    # The term is made on the warp of the base weights; the answer is solved with it
-    # and the weights the fold-over rounds ended with.
     energy = conformal_energy_matrix(mesh, "mean_value", result.weights)
     plain = line_energy_matrix(mesh, segments, weight=DEFAULT_WEIGHT,
                                stretch=(width / mesh.width, height / mesh.height))
@@ -230,10 +244,15 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
     for name, term in (("plain", plain), ("measured", measured)):
         deformed = ConformalSolver(energy, frame, extra=term).solve()
         bows[name] = line_bending(mesh, deformed, segments).max()
-        if name == "measured":
-            assert np.abs(deformed - result.deformed).max() <= 1e-9 * width
     assert bows["measured"] <= 0.5 * bows["plain"]
     assert bows["plain"] > 3.0
+    # The answer: the final weights with the term across the solution before.
+    _, _, remeasure = pipeline._measured_line_term(
+        mesh, segments, "mean_value", DEFAULT_WEIGHT, frame, result.base_weights,
+        (width, height))
+    deformed = ConformalSolver(energy, frame, extra=remeasure(solutions[-2])).solve()
+    assert np.abs(deformed - result.deformed).max() <= 1e-9 * width
+    assert result.line_bending.max() <= 1.5
 
 
 def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
@@ -254,8 +273,12 @@ def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
     reused = run(image, aspect="1:1", crop="none", lines="auto")
     assert len(made) == 1
     measured = pipeline_module._measured_line_term
-    monkeypatch.setattr(pipeline_module, "_measured_line_term",
-                        lambda *args: (measured(*args)[0], None))
+
+    def without_solver(*args):
+        matrix, _, remeasure = measured(*args)
+        return matrix, None, remeasure
+
+    monkeypatch.setattr(pipeline_module, "_measured_line_term", without_solver)
     made.clear()
     fresh = run(image, aspect="1:1", crop="none", lines="auto")
     assert len(made) == 2
