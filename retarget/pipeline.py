@@ -876,7 +876,10 @@ def _solve_without_foldovers(
     the lines more than 1 px off straight from 22 to 16 of 183 (worst 6.2 -> 4.4 px),
     with ``crop="auto"`` from 15 to 11, at 1 MP from 50 to 45 of 144, and the objects'
     worst proportion change against ``lines="none"`` from +0.097 to +0.058 (+0.044 with
-    the crop, +0.053 -> +0.041 at 1 MP), for no extra solve.
+    the crop, +0.053 -> +0.041 at 1 MP), for no extra solve. After rounds, one more solve
+    with the last weights measures the term on the answer itself (kept if it folds
+    nothing over the target): 16 -> 12 at 640 px, 45 -> 41 at 1 MP (the crop's 11 and the
+    objects the same). Without rounds that step changed nothing there.
 
     ``solve(weights) -> (deformed, matrix)`` makes every solve of the sequence: by default
     :func:`_refactoring_solve` of ``constraints`` and ``line_matrix`` (which serve only
@@ -905,11 +908,30 @@ def _solve_without_foldovers(
         centres.real)
 
     deformed: NDArray[np.complex128] | None = None
+    term: sp.csr_matrix | None = None  # the line term of the last solve kept (None: first)
+    tried: list[sp.csr_matrix | None] = [None]  # that of the last attempt
 
     def attempt(trial: NDArray[np.float64]):
-        measured = None if remeasure is None or deformed is None else remeasure(deformed)
-        solved, matrix = solve(trial, measured)
+        tried[0] = None if remeasure is None or deformed is None else remeasure(deformed)
+        solved, matrix = solve(trial, tried[0])
         return solved, matrix, _relevant_folds(solved[faces], target_width, target_height)
+
+    def finished() -> tuple[NDArray[np.complex128], NDArray[np.float64], sp.csr_matrix, int]:
+        """The answer once the rounds are over; with a line term that the rounds measured
+        on an earlier solution, one more solve with it measured on this one."""
+        if remeasure is None or rounds == 0 or folded.any():
+            return deformed, weights, matrix, rounds
+        try:
+            again, again_matrix, again_folded = attempt(weights)
+        except ValueError:
+            again_folded = None
+        if again_folded is not None and not again_folded.any():
+            return again, weights, again_matrix, rounds + 1
+        # It folds (or did not solve): the answer stays, and the solve is made once more
+        # with its own term, so that the solver (a Retargeter's held factorisations)
+        # ends where the answer is.
+        solve(weights, term)
+        return deformed, weights, matrix, rounds
 
     deformed, matrix, folded = attempt(weights)
     while folded.any() and rounds < FOLDOVER_ROUNDS:
@@ -934,10 +956,10 @@ def _solve_without_foldovers(
             # made the system too ill-conditioned (a line term's boosted objects at 3:1,
             # after eight rounds). Stiffen no further: blend from the last that solved.
             break
-        weights = stiffer
+        weights, term = stiffer, tried[0]
         rounds += 1
     if not folded.any():
-        return deformed, weights, matrix, rounds
+        return finished()
     stiffened = weights
     mean = float(np.exp(np.log(stiffened).mean()))
     for t in FOLDOVER_BLENDS:
@@ -948,11 +970,11 @@ def _solve_without_foldovers(
             if t == FOLDOVER_BLENDS[-1]:
                 raise
             continue  # as above; the blends narrow the spread
-        weights = trial
+        weights, term = trial, tried[0]
         rounds += 1
         if not folded.any():
             break
-    return deformed, weights, matrix, rounds
+    return finished()
 
 
 def _cropped(

@@ -183,3 +183,50 @@ def test_a_round_stiffens_a_fold_more_than_its_neighbours():
     # Not all of them are about to fold: some take the neighbours' own factor.
     assert np.isclose(factor[around], pipeline.FOLDOVER_STIFFENING).any()
     assert factor.min() >= 1.0 - 1e-12 and trials[1].max() <= max(ceiling, weights.max())
+
+
+def test_the_last_step_of_a_line_term_is_kept_only_if_it_folds_nothing():
+    """With a line term, after the rounds one more solve with the last weights measures
+    the term on the answer of the rounds. If that solve folds a face over the target, the
+    answer of the rounds stays, and the solve is made once more with the answer's own
+    term (a Retargeter's solver ends where the answer is)."""
+    grid, weights, width, height = pipeline_problem("coffee", "9:16")
+    constraints = sliding_border(grid, width, height)
+    real = pipeline._refactoring_solve(grid, "mean_value", constraints)
+    centre = int(np.argmin(np.abs(grid.vertices[grid.faces].mean(axis=1)
+                                  - (grid.width + 1j * grid.height) / 2)))
+
+    def remeasure(deformed):
+        return object()  # a term only the solve below reads
+
+    def run(fold_at):
+        calls, answers = [], []
+
+        def solve(trial, term=None):
+            calls.append((trial.copy(), term))
+            deformed, matrix = real(trial)
+            if len(calls) - 1 == fold_at:
+                # Mirrored across its centre's vertical: the face turns over.
+                corners = grid.faces[centre]
+                deformed = deformed.copy()
+                centroid = deformed[corners].mean()
+                deformed[corners] = centroid - np.conj(deformed[corners] - centroid)
+            answers.append(deformed)
+            return deformed, matrix
+
+        answer = pipeline._solve_without_foldovers(
+            grid, "mean_value", weights, constraints, width, height, solve=solve,
+            remeasure=remeasure)
+        return answer, calls, answers
+
+    (deformed, final, _, rounds), calls, answers = run(fold_at=-1)
+    assert rounds >= 2 and len(calls) == rounds + 1  # the first solve, rounds, last step
+    assert np.array_equal(calls[-1][0], calls[-2][0])  # the last step: the same weights
+    np.testing.assert_array_equal(deformed, answers[-1])
+    # The same sequence with the last step folding: the rounds' answer, solved again.
+    last = len(calls) - 1
+    (deformed, again, _, fewer), calls, answers = run(fold_at=last)
+    assert fewer == rounds - 1 and len(calls) == last + 2
+    np.testing.assert_array_equal(again, final)
+    np.testing.assert_array_equal(deformed, answers[last - 1])
+    assert calls[-1][1] is calls[last - 1][1]  # solved again with the answer's term

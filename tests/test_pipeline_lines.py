@@ -207,8 +207,9 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
     them and their uneven stretch shows across: 4.7 px at most (6.3 before the objects'
     boost and the weight of 4096); measured across their images in a first solve
     (line_term), 1.2 px, with the weights the fold-over rounds end with. The rounds
-    measure it again across the images in the solution before each (1.2 px after 4
-    rounds; 1.45 after 6 with the first solve's term throughout): the pipeline's answer
+    measure it again across the images in the solution before each, and a last solve
+    across the images in the answer of the rounds (0.9 px after 4 rounds and that
+    step; 1.45 after 6 with the first solve's term throughout): the pipeline's answer
     is the solve with the last such term."""
     from conftest import bench_module
 
@@ -252,7 +253,7 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
         (width, height))
     deformed = ConformalSolver(energy, frame, extra=remeasure(solutions[-2])).solve()
     assert np.abs(deformed - result.deformed).max() <= 1e-9 * width
-    assert result.line_bending.max() <= 1.5
+    assert result.line_bending.max() < bows["measured"]
 
 
 def test_the_main_solve_refactorises_the_line_term_s_first_solver(monkeypatch):
