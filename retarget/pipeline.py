@@ -700,7 +700,8 @@ def _refactoring_solve(
     Returns
     -------
     solve : _RefactoringSolve
-        ``solve(weights) -> (deformed, matrix)``.
+        ``solve(weights, line_matrix=None) -> (deformed, matrix)`` (a
+        :data:`WeightedSolve`).
     """
     return _RefactoringSolve(grid, coordinates, constraints, line_matrix, solver, probe_key)
 
@@ -881,11 +882,13 @@ def _solve_without_foldovers(
     nothing over the target): 16 -> 12 at 640 px, 45 -> 41 at 1 MP (the crop's 11 and the
     objects the same). Without rounds that step changed nothing there.
 
-    ``solve(weights) -> (deformed, matrix)`` makes every solve of the sequence: by default
-    :func:`_refactoring_solve` of ``constraints`` and ``line_matrix`` (which serve only
-    it); :class:`~retarget.interactive.Retargeter` passes one that reuses the
-    factorisations it holds and solves for new constraint values, so an update runs
-    exactly the rounds of a fresh call.
+    ``solve(weights, line_matrix) -> (deformed, matrix)`` (:data:`WeightedSolve`) makes
+    every solve of the sequence, ``line_matrix`` None for the first (the term it was made
+    with) and a remeasured term after: by default :func:`_refactoring_solve` of
+    ``constraints`` and ``line_matrix`` (which serve only it);
+    :class:`~retarget.interactive.Retargeter` passes one that reuses the factorisations
+    it holds and solves for new constraint values, so an update runs exactly the rounds of
+    a fresh call.
 
     Returns
     -------
