@@ -402,3 +402,20 @@ def test_the_next_job_of_a_geometry_refactorises_the_last_ones_solver(monkeypatc
     assert weighted._solver.method == "lu"
     weighted.release()
     assert pipeline._SOLVERS.get(("test",)) is None
+
+
+def test_jobs_of_one_geometry_in_threads_share_the_solver_pool_safely():
+    """Jobs of one geometry run at once in threads take different solvers from the pool
+    (or build their own) and give the maps they give one after another."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    photos = [cv2.resize(getattr(data, name)(), (240, 160), interpolation=cv2.INTER_AREA)
+              for name in ("coffee", "chelsea", "astronaut", "rocket")]
+    alone = [retarget(photo, aspect="9:16", crop="none", threads=1).deformed
+             for photo in photos]
+    with ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(
+            lambda photo: retarget(photo, aspect="9:16", crop="none", threads=1).deformed,
+            photos * 3))
+    for k, deformed in enumerate(together):
+        np.testing.assert_array_equal(deformed, alone[k % len(photos)])
