@@ -646,15 +646,22 @@ def _tiff_16bit_colour(im: Image.Image) -> bool:
     return max(bits) == 16 and samples >= 2 and photometric in (0, 1, 2)
 
 
+def _imdecode(data: bytes, fmt: str, width: int, height: int, flags: int) -> np.ndarray:
+    """``cv2.imdecode`` of ``data`` with ``flags``, checked against the header's size;
+    :class:`CorruptImageError` naming ``fmt`` when OpenCV cannot decode it."""
+    try:
+        pixels = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as exc:
+        raise CorruptImageError(f"cannot decode {fmt} image: {exc}") from exc
+    if pixels is None:
+        raise CorruptImageError(f"cannot decode {fmt} image: truncated or corrupt data")
+    _check_decoded(pixels, width, height)
+    return pixels
+
+
 def _decode_opencv(data: bytes, width: int, height: int) -> np.ndarray:
     """A 16-bit colour PNG, as RGB / RGBA (gray + alpha expanded to RGBA)."""
-    try:
-        pixels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error as exc:
-        raise CorruptImageError(f"cannot decode png image: {exc}") from exc
-    if pixels is None:
-        raise CorruptImageError("cannot decode png image: truncated or corrupt data")
-    _check_decoded(pixels, width, height)
+    pixels = _imdecode(data, "png", width, height, cv2.IMREAD_UNCHANGED)
     if pixels.ndim == 2 or pixels.shape[2] == 1:  # should OpenCV reduce gray + alpha
         return pixels.reshape(height, width)
     return cv2.cvtColor(pixels, cv2.COLOR_BGR2RGB if pixels.shape[2] == 3  # see _encode_cv2
@@ -679,13 +686,7 @@ def _decode_jpeg_opencv(data: bytes, width: int, height: int, *, gray: bool) -> 
     on truncation.
     """
     flags = cv2.IMREAD_IGNORE_ORIENTATION | (cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
-    try:
-        pixels = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    except cv2.error as exc:
-        raise CorruptImageError(f"cannot decode jpeg image: {exc}") from exc
-    if pixels is None:
-        raise CorruptImageError("cannot decode jpeg image: corrupt data")
-    _check_decoded(pixels, width, height)
+    pixels = _imdecode(data, "jpeg", width, height, flags)
     return pixels if gray else cv2.cvtColor(pixels, cv2.COLOR_BGR2RGB)
 
 

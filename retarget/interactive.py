@@ -438,13 +438,14 @@ class Retargeter:
         stiffened one refactorised numerically (or a new solver while fewer than
         :data:`FACTORISATIONS` are held). ``made[0]`` counts the factorisations."""
         base = _factor_key(self._base_weights, self._line_matrix)
-        last_line = [self._line_matrix]  # the line term of the last call (None: unchanged)
+        last_line = self._line_matrix  # the line term of the last call (None: unchanged)
 
         def solve(weights: NDArray[np.float64], line_matrix: sp.csr_matrix | None = None
                   ) -> tuple[NDArray[np.complex128], sp.csr_matrix]:
+            nonlocal last_line
             if line_matrix is None:
-                line_matrix = last_line[0]
-            last_line[0] = line_matrix
+                line_matrix = last_line
+            last_line = line_matrix
             key = _factor_key(weights, line_matrix)
             held = self._factors.get(key)
             if held is None:

@@ -68,7 +68,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 from numpy.typing import ArrayLike, NDArray
 
-from retarget._validate import LINE_MODES, check_lines_mode
+from retarget._validate import LINE_MODES, check_lines_mode, is_integer
 from retarget.constraints import point_constraints
 from retarget.coordinates import FAMILIES
 from retarget.mesh import Mesh
@@ -312,7 +312,7 @@ def extend_along_edges(
     """
     seg = _segments(segments)
     gray = _gray_uint8(image)
-    if isinstance(max_gap, bool) or not isinstance(max_gap, int | np.integer) or max_gap < 0:
+    if not is_integer(max_gap, minimum=0):
         raise ValueError(f"max_gap must be an integer >= 0, got {max_gap!r}")
     if not (_is_number(max_angle) and 0 <= max_angle <= 90):
         raise ValueError(f"max_angle must be in [0, 90] degrees, got {max_angle!r}")

@@ -912,12 +912,14 @@ def _solve_without_foldovers(
 
     deformed: NDArray[np.complex128] | None = None
     term: sp.csr_matrix | None = None  # the line term of the last solve kept (None: first)
-    tried: list[sp.csr_matrix | None] = [None]  # that of the last attempt
 
     def attempt(trial: NDArray[np.float64]):
-        tried[0] = None if remeasure is None or deformed is None else remeasure(deformed)
-        solved, matrix = solve(trial, tried[0])
-        return solved, matrix, _relevant_folds(solved[faces], target_width, target_height)
+        """Solve with ``trial``, the line term measured on the last solution kept; the
+        solution, energy matrix, relevant folds and that term."""
+        measured = None if remeasure is None or deformed is None else remeasure(deformed)
+        solved, matrix = solve(trial, measured)
+        folds = _relevant_folds(solved[faces], target_width, target_height)
+        return solved, matrix, folds, measured
 
     def finished() -> tuple[NDArray[np.complex128], NDArray[np.float64], sp.csr_matrix, int]:
         """The answer once the rounds are over; with a line term that the rounds measured
@@ -925,7 +927,7 @@ def _solve_without_foldovers(
         if remeasure is None or rounds == 0 or folded.any():
             return deformed, weights, matrix, rounds
         try:
-            again, again_matrix, again_folded = attempt(weights)
+            again, again_matrix, again_folded, _ = attempt(weights)
         except ValueError:
             again_folded = None
         if again_folded is not None and not again_folded.any():
@@ -936,7 +938,7 @@ def _solve_without_foldovers(
         solve(weights, term)
         return deformed, weights, matrix, rounds
 
-    deformed, matrix, folded = attempt(weights)
+    deformed, matrix, folded, _ = attempt(weights)
     while folded.any() and rounds < FOLDOVER_ROUNDS:
         factor = np.ones(faces.shape[0])
         band = _near_any(across, across[folded], FOLDOVER_BAND * grid.edge)
@@ -952,14 +954,14 @@ def _solve_without_foldovers(
         factor[around] = np.maximum(factor[around], FOLDOVER_STIFFENING)
         stiffer = np.minimum(weights * factor, np.maximum(ceiling, weights))
         try:
-            deformed, matrix, folded = attempt(stiffer)
+            deformed, matrix, folded, measured = attempt(stiffer)
         except ValueError:
             # The first weights solved, and these weigh the same faces' PSD terms under
             # the same constraints: singular only in floating point, their spread having
             # made the system too ill-conditioned (a line term's boosted objects at 3:1,
             # after eight rounds). Stiffen no further: blend from the last that solved.
             break
-        weights, term = stiffer, tried[0]
+        weights, term = stiffer, measured
         rounds += 1
     if not folded.any():
         return finished()
@@ -968,12 +970,12 @@ def _solve_without_foldovers(
     for t in FOLDOVER_BLENDS:
         trial = stiffened ** (1.0 - t) * mean**t * np.where(t == 1.0, grid.inside_fraction, 1)
         try:
-            deformed, matrix, folded = attempt(trial)
+            deformed, matrix, folded, measured = attempt(trial)
         except ValueError:
             if t == FOLDOVER_BLENDS[-1]:
                 raise
             continue  # as above; the blends narrow the spread
-        weights, term = trial, tried[0]
+        weights, term = trial, measured
         rounds += 1
         if not folded.any():
             break
