@@ -1042,3 +1042,23 @@ def test_the_condition_estimate_grows_with_the_weights_spread(method):
     unprobed = ConformalSolver(conformal_energy_matrix(square, FAMILY), constraints,
                                method=method, probe=False)
     assert unprobed.condition_estimate is None
+
+
+@pytest.mark.parametrize("fmt", ["csr", "csc", "coo"])
+def test_row_sum_norm_is_the_largest_absolute_row_sum(fmt):
+    import scipy.sparse as sp
+
+    from retarget.solve import _row_sum_norm
+
+    rng = np.random.default_rng(7)
+    dense = rng.normal(size=(9, 6)) * (rng.random((9, 6)) < 0.4)
+    dense[3] = 0.0  # an empty row, and an empty column
+    dense[:, 2] = 0.0
+    matrix = sp.csr_matrix(dense).asformat(fmt)
+    assert _row_sum_norm(matrix) == pytest.approx(np.abs(dense).sum(axis=1).max(), rel=1e-15)
+    # A symmetric CSC matrix's columns are its rows.
+    square = dense[:6] + dense[:6].T
+    symmetric = sp.csc_matrix(square)
+    assert _row_sum_norm(symmetric, symmetric=True) == pytest.approx(
+        np.abs(square).sum(axis=1).max(), rel=1e-15)
+    assert _row_sum_norm(sp.csr_matrix((4, 5))) == 0.0
