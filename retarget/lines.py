@@ -3,10 +3,12 @@
 A conformal warp bends lines: a horizon or a pole passing near a salient object bows by
 several pixels where the squeeze concentrates beside the object. This module
 
-1. finds the long straight segments of the working image (:func:`detect_lines`: OpenCV's
-   line segment detector, collinear pieces merged, extended along their own edge
+1. finds the long straight segments of the image (:func:`detect_lines`: OpenCV's fast
+   line detector, on a copy of the pipeline's input shrunk to :func:`detection_side`,
+   collinear pieces merged, extended along their own edge
    (:func:`extend_along_edges`), segments inside important objects dropped: the face
-   weights already keep those), and
+   weights already keep those, unless a line's part outside them is long enough to be a
+   line itself), and
 2. adds a quadratic penalty on their bending to the energy (:func:`line_energy_matrix`),
    so the solve stays one linear system, and
 3. measures how far each segment's image departs from a straight line
@@ -79,6 +81,7 @@ __all__ = [
     "check_lines",
     "check_lines_mode",
     "detect_lines",
+    "detection_side",
     "extend_along_edges",
     "find_segments",
     "line_bending",
@@ -149,6 +152,18 @@ EXTEND_REACH = 0.3
 #: Most segments kept, the longest: a texture of straight edges (brick) yields dozens,
 #: each adding fill to the factorisation.
 MAX_LINES = 32
+#: Long side of the image the detector reads, per long side of the input, and its bounds:
+#: the working map's side (256 px for the default cells) and :data:`DETECTION_MAX_SIDE`.
+#: On the 256 px map a line keeps the width it has at 640 px only in a 640 px input; a
+#: 4 px line of a 1 MP input shrank to 0.9 px there, and its edges often went unseen. At
+#: ``0.4`` (462 px for 1 MP) the generated scenes of ``bench/lines.py`` at 1 MP left 19
+#: instead of 38 of 144 lines more than 1 px off straight, 52 instead of 85 of 229 on 96
+#: other scenes (seeds 12-35); the objects worse by over 0.01 went from 12 to 8 and from
+#: 13 to 18 of them. Inputs up to 640 px are read on the map as before.
+DETECTION_SCALE = 0.4
+#: The detector's time grows with its image: 7 ms on a grass texture's 256 px map, 43
+#: ms at 512 px (2,258 pieces to merge).
+DETECTION_MAX_SIDE = 512
 #: Samples per cell edge of the bending term. A warp bends lines at the scale of cells; at
 #: 2 per edge the term's row sums grew 8 times for the same effect on the photos of
 #: bench/lines.py, and the solve's iterative refinement took up to 3 times the steps.
@@ -203,7 +218,9 @@ def detect_lines(
     importance : (H, W) array, optional
         Importance in [0, 1] at the image's resolution; segments lying mostly
         (:data:`INSIDE_FRACTION`) with importance ``>= object_level`` on both sides (a
-        few pixels away, :data:`INSIDE_OFFSET`) are inside an object and dropped.
+        few pixels away, :data:`INSIDE_OFFSET`) are inside an object and dropped, unless
+        their part outside objects is itself at least ``min_length`` long
+        (:func:`outside_objects`).
     object_level : float
         Importance from which a pixel is part of an object.
     max_lines : int
@@ -228,8 +245,16 @@ def detect_lines(
                 f"importance must have the image's shape {gray.shape}, got {level.shape}")
     segments = find_segments(gray, min_length)
     if importance is not None:
-        segments = outside_objects(segments, level, object_level)
+        segments = outside_objects(segments, level, object_level, min_length)
     return segments[:max_lines]
+
+
+def detection_side(shape: tuple[int, ...], smallest: int) -> int:
+    """Long side of the image :func:`find_segments` reads for an input of ``shape``
+    (:data:`DETECTION_SCALE`), at least ``smallest`` (the working map's) and at most
+    :data:`DETECTION_MAX_SIDE` or ``smallest``, whichever is larger."""
+    wanted = round(DETECTION_SCALE * max(int(v) for v in shape[:2]))
+    return int(max(smallest, min(wanted, DETECTION_MAX_SIDE)))
 
 
 def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
@@ -364,15 +389,27 @@ def extend_along_edges(
 
 
 def outside_objects(segments: NDArray[np.complex128], importance: NDArray[np.float32],
-                    object_level: float = 0.5) -> NDArray[np.complex128]:
+                    object_level: float = 0.5, min_length: float = DEFAULT_MIN_LENGTH
+                    ) -> NDArray[np.complex128]:
     """The second half of :func:`detect_lines`: the segments not inside objects, in
-    order. ``importance`` and the segments share the pixel grid."""
+    order. ``importance`` and the segments share the pixel grid.
+
+    A segment inside an object (more than :data:`INSIDE_FRACTION` of it) is kept when its
+    part outside objects is at least ``min_length`` (of the longer side) long: a line
+    passing through an object keeps going on either side, and there the face weights do
+    not keep it. On the 60 generated scenes of ``bench/lines.py`` (640 px) such lines,
+    dropped whole, were 2 of the 12 bent by more than 1 px (a line drawn through two
+    objects, 1.2 and 2.6 px): with them kept, 10 (at 1 MP 41 -> 38, with ``crop="auto"``
+    11 -> 7), the objects' proportions as before; on 96 other scenes (seeds 12-35) 37 ->
+    32 of 229 (at 1 MP 90 -> 85, with the crop 24 -> 19), the objects as before.
+    """
     if segments.size == 0:
         return segments
     side = float(max(importance.shape))
     offset = max(INSIDE_OFFSET, INSIDE_OFFSET_FRACTION * side)
     inside = _inside_fraction(segments, importance >= object_level, offset)
-    return segments[inside <= INSIDE_FRACTION]
+    outside_length = (1.0 - inside) * np.abs(segments[:, 1] - segments[:, 0])
+    return segments[(inside <= INSIDE_FRACTION) | (outside_length >= min_length * side)]
 
 
 def merge_collinear(
@@ -387,7 +424,8 @@ def merge_collinear(
 
     Two segments are linked when their directions differ by at most ``max_angle``
     degrees, each one's endpoints lie within ``max_offset`` of the other's line, and the
-    gap between them along the line is at most ``max_gap``. Every connected group becomes
+    gap between them along the line is at most ``max_gap`` (a zero-length segment, with
+    no direction, links to those it lies that close to). Every connected group becomes
     the segment through its length-weighted centroid, along its principal axis (the
     pieces taken as uniform mass), spanning the projections of all its endpoints, if its
     pieces cover at least ``min_coverage`` of that span (else its longest piece stands
@@ -427,16 +465,23 @@ def merge_collinear(
     second = (np.arange(span.sum()) - np.repeat(np.cumsum(span) - span, span)
               + first + 1) % order.size
     i, j = order[first], order[second]
-    keep = i != j
+    middle = seg.mean(axis=1)
+    # A linked pair's midpoints lie within max_gap + (L_i + L_j) / 2 along and 2 max_offset
+    # across each other: that bound drops most pairs of a texture's pieces before the
+    # frames below (1,811 pieces of grass at 462 px: 17 -> 4 ms, the same links).
+    reach = (max_gap + 0.5 * (length[i] + length[j]) + 2 * max_offset) * (1 + 1e-9)
+    keep = (i != j) & (np.abs(middle[i] - middle[j]) <= reach)
     i, j = i[keep], j[keep]
-    # Each one's endpoints in the frame of the other (along = real, across = imag).
+    # Each one's endpoints in the frame of the other (along = real, across = imag); the
+    # two endpoints' extremes by column (reductions along an axis of two are slow).
     ij = (seg[j] - seg[i, 0][:, None]) * np.conj(unit[i])[:, None]
     ji = (seg[i] - seg[j, 0][:, None]) * np.conj(unit[j])[:, None]
-    off_ij = np.abs(ij.imag).max(axis=1)
-    off_ji = np.abs(ji.imag).max(axis=1)
+    off_ij = np.maximum(np.abs(ij[:, 0].imag), np.abs(ij[:, 1].imag))
+    off_ji = np.maximum(np.abs(ji[:, 0].imag), np.abs(ji[:, 1].imag))
     near = (np.minimum(off_ij, off_ji) <= max_offset) & (
         np.maximum(off_ij, off_ji) <= 2 * max_offset)
-    gap = np.maximum(ij.real.min(axis=1) - length[i], -ij.real.max(axis=1))
+    gap = np.maximum(np.minimum(ij[:, 0].real, ij[:, 1].real) - length[i],
+                     -np.maximum(ij[:, 0].real, ij[:, 1].real))
     linked = near & (gap <= max_gap)
     count = seg.shape[0]
     graph = sp.csr_matrix((np.ones(int(linked.sum())), (i[linked], j[linked])),
@@ -446,8 +491,8 @@ def merge_collinear(
     # of length L about c is (m - c)^2 + L^2 u^2 / 12 in complex form): a long chain's
     # direction comes from its span, not from its pieces' noisy tilts.
     total = np.bincount(label, weights=length, minlength=groups)
-    middle = seg.mean(axis=1)
-    centre = _group_sum(label, length * middle, groups) / total
+    # A group of zero-length pieces alone has no mass: it is replaced by its piece below.
+    centre = _group_sum(label, length * middle, groups) / np.where(total > 0, total, 1.0)
     moment = _group_sum(label, length * ((middle - centre[label]) ** 2
                                          + length**2 * axis / 12), groups)
     direction = np.sqrt(moment)

@@ -78,6 +78,7 @@ from retarget.lines import (
     OBJECT_BOOST,
     BendRows,
     check_lines,
+    detection_side,
     find_segments,
     line_bending,
     outside_objects,
@@ -378,8 +379,9 @@ def retarget(
         and ``diagnostics["crop"]`` say what was cut. With ``points``, ``"auto"`` does
         not crop (the handles say where content goes) and a number is refused.
     lines : {"auto", "none"}
-        Keep long straight lines straight? ``"auto"``: segments of the working image at
-        least ``line_min_length`` long, outside important objects, get a bending penalty
+        Keep long straight lines straight? ``"auto"``: segments of the input (detected
+        at :func:`~retarget.lines.detection_side`) at least ``line_min_length`` long,
+        outside important objects, get a bending penalty
         of weight ``line_weight`` in the energy (:mod:`retarget.lines`); the result's
         ``lines`` and ``line_bending`` report them. The term is real linear, so it needs
         the real solve of ``boundary="sliding"``: with ``"fixed"`` no lines are used.
@@ -387,11 +389,11 @@ def retarget(
         :data:`~retarget.lines.OBJECT_BOOST` times more (the term stiffens the
         background; see :func:`base_face_weights`). ``"none"`` by default: on
         ``bench/lines.py`` the term brings the lines of photos from 4-6 px of bending to
-        under 1 px, but on its generated scenes (640 px, the warp alone) 25 of 144 drawn
+        under 1 px, but on its generated scenes (640 px, the warp alone) 10 of 144 drawn
         lines stay over 1 px (mostly at 4:3 -> 9:16, where the fold-over rounds bend
-        them), 12 of 60 scenes have an object worse by over 0.01 in proportion (at most
-        0.05), and the call takes about 1.7 times as long (the issue's targets are 1 px,
-        0.01 and 15 %).
+        them; 19 at 1 MP), 14 of 60 scenes have an object worse by over 0.01 in
+        proportion (at most 0.06), and the call takes about 1.9 times as long (the
+        issue's targets are 1 px, 0.01 and 15 %).
     line_min_length : float
         Shortest segment kept, as a fraction of the image's longer side, in (0, 1].
     line_weight : float
@@ -483,7 +485,7 @@ def retarget(
             # candidate): shrinking a 1 MP window took 2.7-4.2 ms a candidate.
             small = np.zeros(map_shape, dtype=np.uint8)
         # The line detector (OpenCV, releasing the GIL) runs in the geometry's thread too.
-        found_lines = (executor.submit(find_segments, small, line_min_length)
+        found_lines = (executor.submit(_detected_segments, source, small, line_min_length)
                        if use_lines and executor is not None else None)
         layers = importance_layers(
             small, importance, user_map=importance_map, protect_mask=protect_mask,
@@ -511,8 +513,8 @@ def retarget(
 
     tic = time.perf_counter()
     found = (found_lines.result() if found_lines is not None else
-             find_segments(small, line_min_length) if use_lines else None)
-    segments = _line_segments(found, importance_small, grid)
+             _detected_segments(source, small, line_min_length) if use_lines else None)
+    segments = _line_segments(found, importance_small, grid, line_min_length)
     line_matrix = line_solver = remeasure = None
     if segments.shape[0] and line_weight > 0:
         weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
@@ -1169,17 +1171,34 @@ def _identity_result(
     )
 
 
+def _detected_segments(source: NDArray, small: NDArray, min_length: float
+                       ) -> tuple[NDArray[np.complex128], tuple[int, int]]:
+    """:func:`retarget.lines.find_segments` on the input shrunk to
+    :func:`~retarget.lines.detection_side` (``small``, the working map's image, when that
+    is no larger): the segments in its pixel-centre coordinates, and its shape."""
+    side = detection_side(source.shape, max(small.shape[:2]))
+    image = small if side <= max(small.shape[:2]) else working_image(source, side)[0]
+    return find_segments(image, min_length), image.shape[:2]
+
+
 def _line_segments(
-    found: NDArray[np.complex128] | None,
+    found: tuple[NDArray[np.complex128], tuple[int, int]] | None,
     importance: NDArray[np.float32],
     grid: Mesh,
+    min_length: float,
 ) -> NDArray[np.complex128]:
-    """The segments found in the working image (:func:`retarget.lines.find_segments`)
-    outside objects, at most :data:`~retarget.lines.MAX_LINES`, in area coordinates of
-    the mesh; none when ``found`` is None (``lines="none"``)."""
+    """The segments :func:`_detected_segments` found, outside objects
+    (:func:`~retarget.lines.outside_objects` on the working map, ``min_length`` its
+    shortest line outside them), at most :data:`~retarget.lines.MAX_LINES`, in area
+    coordinates of the mesh; none when ``found`` is None (``lines="none"``)."""
     if found is None:
         return np.zeros((0, 2), np.complex128)
-    found = outside_objects(found, importance, OBJECT_LEVEL)[:MAX_LINES]
+    segments, shape = found
+    # The detector's pixel centres -> the map's (both grids span the input).
+    area = segments + (0.5 + 0.5j)
+    on_map = (area.real * (importance.shape[1] / shape[1])
+              + 1j * area.imag * (importance.shape[0] / shape[0])) - (0.5 + 0.5j)
+    found = outside_objects(on_map, importance, OBJECT_LEVEL, min_length)[:MAX_LINES]
     # Working-image pixel centres -> area coordinates of the input.
     scale_x, scale_y = grid.width / importance.shape[1], grid.height / importance.shape[0]
     area = found + (0.5 + 0.5j)

@@ -10,15 +10,19 @@ import pytest
 from retarget.constraints import point_constraints, sliding_border
 from retarget.energy import conformal_energy_matrix
 from retarget.lines import (
+    DETECTION_MAX_SIDE,
     OBJECT_BOOST,
     BendRows,
     check_lines,
     detect_lines,
+    detection_side,
     extend_along_edges,
+    find_segments,
     line_bending,
     line_energy_matrix,
     line_operator,
     merge_collinear,
+    outside_objects,
 )
 from retarget.mesh import regular_mesh
 from retarget.solve import ConformalSolver, _real_form
@@ -256,6 +260,30 @@ def test_lines_inside_important_objects_are_dropped_but_not_lines_beside_them():
     assert covered(detect_lines(image, min_length=0.3), 30 + 140j, 220 + 140j) >= 0.9
 
 
+def test_a_line_through_an_object_is_kept_when_its_part_outside_is_a_line_itself():
+    image = textured(seed=2)
+    cv2.line(image, (30, 140), (220, 140), 20, 2, cv2.LINE_AA)
+    importance = np.zeros(image.shape, np.float32)
+    importance[100:180, :150] = 1.0  # an object around 120 of the line's 190 px
+    found = detect_lines(image, min_length=0.25, importance=importance)
+    # The 70 px outside the object are at least a quarter of the 256 px side: kept whole.
+    assert covered(found, 30 + 140j, 220 + 140j) >= 0.9
+    # Not a third of it: the line is the object's, and dropped.
+    found = detect_lines(image, min_length=0.3, importance=importance)
+    assert covered(found, 30 + 140j, 220 + 140j) == 0.0
+    # The pipeline's two halves of detect_lines, with the same minimum, give the same.
+    kept = outside_objects(find_segments(image, 0.25), importance, 0.5, 0.25)
+    assert np.array_equal(kept, detect_lines(image, min_length=0.25, importance=importance))
+
+
+def test_the_detection_side_follows_the_input_between_the_map_and_its_bound():
+    assert detection_side((480, 640), 256) == 256  # 0.4 x 640: the map itself
+    assert detection_side((866, 1155), 256) == 462
+    assert detection_side((3000, 4000), 256) == DETECTION_MAX_SIDE
+    assert detection_side((3000, 4000), 700) == 700  # never below the map's side
+    assert detection_side((100, 120), 256) == 256
+
+
 def test_merge_joins_collinear_pieces_only():
     pieces = np.array([[0 + 0j, 40 + 0.3j], [45 + 0.4j, 90 + 0.5j],  # collinear, gap 5
                        [0 + 6j, 90 + 6j],  # parallel, 6 px away
@@ -266,6 +294,17 @@ def test_merge_joins_collinear_pieces_only():
         np.abs(merged.mean(axis=1).imag) < 3))]
     assert sorted([joined[0].real, joined[1].real]) == pytest.approx([0, 90], abs=0.1)
     assert merge_collinear(pieces[:2], max_gap=2.0).shape == (2, 2)  # gap too wide
+
+
+def test_a_zero_length_piece_does_not_join_distant_pieces():
+    # Collinear pieces 80 px apart, a point between them: a point has no direction, and
+    # links only to what lies within the gap of it.
+    pieces = np.array([[0 + 0j, 40 + 0j], [120 + 0j, 120 + 0j], [200 + 0j, 240 + 0j]])
+    assert merge_collinear(pieces, max_gap=10.0).shape == (3, 2)
+    near = np.array([[0 + 0j, 40 + 0j], [45 + 0j, 45 + 0j], [50 + 0j, 90 + 0j]])
+    merged = merge_collinear(near, max_gap=10.0)
+    assert merged.shape == (1, 2)
+    assert sorted([merged[0, 0].real, merged[0, 1].real]) == pytest.approx([0, 90], abs=1e-9)
 
 
 def along_and_across(points: np.ndarray, a: complex, b: complex) -> np.ndarray:

@@ -322,3 +322,28 @@ def test_the_heaviest_line_weight_allowed_solves_a_photo():
     result = run(data.camera(), aspect="3:4", crop="none", lines="auto",
                  line_weight=MAX_WEIGHT)
     assert result.lines.shape[0] > 0 and np.all(np.isfinite(result.deformed))
+
+
+def test_the_lines_of_a_large_input_are_detected_at_their_own_scale(monkeypatch):
+    from retarget import lines
+
+    rng = np.random.default_rng(3)
+    noise = rng.normal(128, 18, (900, 1200)).astype(np.float32)
+    image = np.clip(cv2.GaussianBlur(noise, (0, 0), 1.5), 0, 255).astype(np.uint8)
+    cv2.line(image, (100, 300), (1100, 330), 230, 3, cv2.LINE_AA)
+    drawn = (100 + 300j, 1100 + 330j)
+
+    def coverage(result) -> float:
+        """Fraction of the drawn line within 3 px of a kept segment's chord."""
+        points = drawn[0] + np.linspace(0, 1, 200) * (drawn[1] - drawn[0])
+        near = np.zeros(points.size, bool)
+        for p, q in result.lines - (0.5 + 0.5j):  # area -> pixel-centre coordinates
+            t = np.clip(((points - p) * np.conj(q - p)).real / abs(q - p) ** 2, 0, 1)
+            near |= np.abs(points - (p + t * (q - p))) <= 3.0
+        return float(near.mean())
+
+    assert lines.detection_side(image.shape, 256) == 480
+    assert coverage(run(image, aspect="1:1", lines="auto", crop="none")) >= 0.9
+    # Read on the 256 px working map, where the 3 px line is 0.6 px wide, it is lost.
+    monkeypatch.setattr(lines, "DETECTION_SCALE", 0.0)
+    assert coverage(run(image, aspect="1:1", lines="auto", crop="none")) < 0.5
