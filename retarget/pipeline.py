@@ -647,6 +647,14 @@ FOLDOVER_BAND = 3.0
 FOLDOVER_BAND_STIFFENING = 2.0
 #: Largest weight local stiffening may reach, relative to the largest original weight.
 FOLDOVER_MAX_WEIGHT = 16.0
+#: Factors on a line term for the passes of local stiffening that follow one that left
+#: folds, each from the first weights (:func:`_solve_without_foldovers`). On 96 generated
+#: scenes of ``bench/lines.py`` (640 px, seeds 12-35) two needed them; without the passes
+#: their blends changed an object's proportions by up to 0.85 more than without lines,
+#: with these passes by 0.08 (34 lines over 1 px against 32; one given up bends 25 px),
+#: with the term given up at once by 0.08 too (35 lines), relaxed to 0.1 or 0.25 alone
+#: (the blends following) by 0.22 or 0.37.
+FOLDOVER_LINE_SCALES = (0.1, 0.0)
 #: Exponents t of the fallback blend ``w^(1 - t) * mean(w)^t`` towards uniform weights.
 FOLDOVER_BLENDS = (0.25, 0.5, 0.75, 1.0)
 #: Largest spread ``max(w / w0) / min(w / w0)`` of a fold-over round's weights ``w`` over
@@ -860,7 +868,12 @@ def _solve_without_foldovers(
 
        Weights only grow, so a fold cured in one round does not come back when the
        squeeze moves elsewhere.
-    2. If folds remain, blend the (stiffened) weights geometrically towards their mean,
+    2. With a line term, if folds remain: run the local stiffening again from the first
+       weights with the term times each of :data:`FOLDOVER_LINE_SCALES` in turn (0 at
+       last: the lines given up, the term's pattern kept), until no fold remains. Lines
+       that cannot be held straight without folds then bend more, and the objects keep
+       their weights, which the blend below would spread.
+    3. If folds remain, blend the (stiffened) weights geometrically towards their mean,
        ``w^(1 - t) mean^t`` for t in :data:`FOLDOVER_BLENDS`, stopping at the first
        fold-free solution; at t = 1 the weights are uniform (up to the inside fractions)
        and the map is close to the plain stretch.
@@ -914,11 +927,18 @@ def _solve_without_foldovers(
 
     deformed: NDArray[np.complex128] | None = None
     term: sp.csr_matrix | None = None  # the line term of the last solve kept (None: first)
+    start = weights.copy()
+    line_scale = 1.0  # the factor on the line term (FOLDOVER_LINE_SCALES)
 
     def attempt(trial: NDArray[np.float64]):
-        """Solve with ``trial``, the line term measured on the last solution kept; the
-        solution, energy matrix, relevant folds and that term."""
-        measured = None if remeasure is None or deformed is None else remeasure(deformed)
+        """Solve with ``trial``, the line term measured on the last solution kept, times
+        ``line_scale``; the solution, energy matrix, relevant folds and that term."""
+        if line_scale == 0.0:
+            measured = 0.0 * line_matrix  # its pattern: a numeric refactorisation
+        else:
+            measured = None if remeasure is None or deformed is None else remeasure(deformed)
+            if line_scale != 1.0:
+                measured = line_scale * (line_matrix if measured is None else measured)
         solved, matrix = solve(trial, measured)
         folds = _relevant_folds(solved[faces], target_width, target_height)
         return solved, matrix, folds, measured
@@ -926,7 +946,7 @@ def _solve_without_foldovers(
     def finished() -> tuple[NDArray[np.complex128], NDArray[np.float64], sp.csr_matrix, int]:
         """The answer once the rounds are over; with a line term that the rounds measured
         on an earlier solution, one more solve with it measured on this one."""
-        if remeasure is None or rounds == 0 or folded.any():
+        if remeasure is None or rounds == 0 or folded.any() or line_scale == 0.0:
             return deformed, weights, matrix, rounds
         try:
             again, again_matrix, again_folded, _ = attempt(weights)
@@ -940,8 +960,28 @@ def _solve_without_foldovers(
         solve(weights, term)
         return deformed, weights, matrix, rounds
 
-    deformed, matrix, folded, _ = attempt(weights)
-    while folded.any() and rounds < FOLDOVER_ROUNDS:
+    def stiffen_locally() -> None:
+        """Up to FOLDOVER_ROUNDS rounds of local stiffening from the current solution."""
+        nonlocal deformed, matrix, folded, weights, term, rounds
+        for _ in range(FOLDOVER_ROUNDS):
+            if not folded.any():
+                return
+            stiffer = round_weights(weights, deformed, folded)
+            try:
+                deformed, matrix, folded, measured = attempt(stiffer)
+            except ValueError:
+                # The first weights solved, and these weigh the same faces' PSD terms
+                # under the same constraints: singular only in floating point, their
+                # spread having made the system too ill-conditioned (a line term's boosted
+                # objects at 3:1, after eight rounds). Stiffen no further: blend from the
+                # last that solved.
+                return
+            weights, term = stiffer, measured
+            rounds += 1
+
+    def round_weights(weights: NDArray[np.float64], deformed: NDArray[np.complex128],
+                      folded: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """The next round's weights after a solution with these folds (rule 1 above)."""
         factor = np.ones(faces.shape[0])
         band = _near_any(across, across[folded], FOLDOVER_BAND * grid.edge)
         light = band & (weights < np.median(weights[band]))
@@ -954,17 +994,28 @@ def _solve_without_foldovers(
         touched[faces[folded].ravel()] = True
         around = touched[faces].any(axis=1)
         factor[around] = np.maximum(factor[around], FOLDOVER_STIFFENING)
-        stiffer = np.minimum(weights * factor, np.maximum(ceiling, weights))
-        try:
-            deformed, matrix, folded, measured = attempt(stiffer)
-        except ValueError:
-            # The first weights solved, and these weigh the same faces' PSD terms under
-            # the same constraints: singular only in floating point, their spread having
-            # made the system too ill-conditioned (a line term's boosted objects at 3:1,
-            # after eight rounds). Stiffen no further: blend from the last that solved.
+        return np.minimum(weights * factor, np.maximum(ceiling, weights))
+
+    deformed, matrix, folded, _ = attempt(weights)
+    stiffen_locally()
+    for scale in FOLDOVER_LINE_SCALES if line_matrix is not None else ():
+        if not folded.any():
             break
-        weights, term = stiffer, measured
+        # The rounds could not place the squeeze with the lines held straight (a line term
+        # makes the squeeze gather: 45 folds against 15 at first on a generated scene at
+        # 4:3 -> 9:16, 9 left after eight rounds): relax the lines, then give them up,
+        # each time from the first weights, rather than blend the weights towards uniform,
+        # which squashed that scene's object from 1.01 to 1.87 in proportion. Lines given
+        # up bend as they would without the term (line_bending reports it); the objects
+        # keep their boost.
+        line_scale = scale  # read by attempt()
+        try:
+            deformed, matrix, folded, term = attempt(start)
+        except ValueError:
+            continue  # the last answer stays
+        weights = start
         rounds += 1
+        stiffen_locally()
     if not folded.any():
         return finished()
     stiffened = weights

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import skimage.data
 
 from retarget import pipeline
@@ -230,3 +231,44 @@ def test_the_last_step_of_a_line_term_is_kept_only_if_it_folds_nothing():
     np.testing.assert_array_equal(again, final)
     np.testing.assert_array_equal(deformed, answers[last - 1])
     assert calls[-1][1] is calls[last - 1][1]  # solved again with the answer's term
+
+
+def test_lines_that_cannot_be_kept_without_folds_are_given_up_before_the_weights():
+    """With a line term, folds the local rounds cannot cure make the solve relax the term,
+    then give the lines up (the term times zero), stiffening again from the first weights
+    each time: the answer folds nothing and its weights are rounds of the first ones, not
+    a blend towards uniform."""
+    grid, weights, width, height = pipeline_problem("coffee", "9:16")
+    constraints = sliding_border(grid, width, height)
+    real = pipeline._refactoring_solve(grid, "mean_value", constraints)
+    centre = int(np.argmin(np.abs(grid.vertices[grid.faces].mean(axis=1)
+                                  - (grid.width + 1j * grid.height) / 2)))
+    line_matrix = sp.csr_matrix(np.eye(3))  # stands for a term: only its values are read
+    calls = []
+
+    def solve(trial, term=None):
+        given_up = term is not None and not np.any(term.data)
+        calls.append((trial.copy(), given_up))
+        deformed, matrix = real(trial)
+        if not given_up:  # the lines held straight turn a face over, whatever the weights
+            corners = grid.faces[centre]
+            deformed = deformed.copy()
+            centroid = deformed[corners].mean()
+            deformed[corners] = centroid - np.conj(deformed[corners] - centroid)
+        return deformed, matrix
+
+    deformed, final, _, rounds = pipeline._solve_without_foldovers(
+        grid, "mean_value", weights, constraints, width, height, line_matrix, solve=solve,
+        remeasure=lambda solution: line_matrix)
+    # A first solve and the rounds with the lines, then as many with each relaxed term.
+    passes = 1 + sum(scale > 0 for scale in pipeline.FOLDOVER_LINE_SCALES)
+    held = passes * (1 + pipeline.FOLDOVER_ROUNDS)
+    assert [given_up for _, given_up in calls] == [False] * held + [True] * (
+        len(calls) - held)
+    assert len(calls) > held + 1  # coffee at 9:16 takes rounds of its own
+    for first in range(0, held + 1, 1 + pipeline.FOLDOVER_ROUNDS):  # from the first weights
+        np.testing.assert_array_equal(calls[first][0], weights)
+    assert not pipeline._relevant_folds(deformed[grid.faces], width, height).any()
+    ceiling = pipeline.FOLDOVER_MAX_WEIGHT * weights.max()
+    assert np.all(final >= weights * (1 - 1e-12)) and final.max() <= ceiling * (1 + 1e-12)
+    assert rounds == len(calls) - 1
