@@ -1,6 +1,7 @@
 """Straight lines stay straight: ``lines="none"`` against ``lines="auto"`` (issue 17).
 
-    python bench/lines.py [--size 640] [--runs 3] [--weight W] [--min-length L]
+    python bench/lines.py [--size 640] [--runs 3] [--seeds 12] [--first-seed 0]
+                          [--weight W] [--min-length L] [--crop auto]
 
 Cases:
 
@@ -261,6 +262,9 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=640, help="long side of the scenes")
     parser.add_argument("--runs", type=int, default=3, help="timed runs per setting")
     parser.add_argument("--seeds", type=int, default=12, help="random scenes per aspect")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="seed of the first random scene (12 and on: scenes nothing "
+                             "was tuned on)")
     parser.add_argument("--weight", type=float, default=None, help="line_weight")
     parser.add_argument("--min-length", type=float, default=None, help="line_min_length")
     parser.add_argument("--crop", default="none")
@@ -293,7 +297,8 @@ def main() -> None:
     for source, target in ASPECTS:
         width, height = input_shape(source, args.size)
         scenes = [*line_scenes(width, height),
-                  *random_scenes(width, height, range(args.seeds))]
+                  *random_scenes(width, height,
+                                 range(args.first_seed, args.first_seed + args.seeds))]
         for name, image, masks, segments in scenes:
             results, seconds = _timed(image, target, args.runs, **options)
             area = segments + (0.5 + 0.5j)  # pixel centres -> area coordinates
