@@ -108,6 +108,9 @@ MAX_WEIGHT = 1e4
 PIECE_LENGTH = 6
 #: Largest distance of an edge point from its fitted piece, working pixels.
 FLD_DISTANCE = 1.414
+#: Shortest side the fast line detector accepts (OpenCV asserts on a smaller image); an
+#: image under it has no segments.
+DETECTOR_MIN_SIDE = 6
 #: Canny thresholds of the fast line detector: the contrast a piece needs.
 CANNY_LOW, CANNY_HIGH = 50.0, 50.0
 #: Two pieces are collinear if their directions differ by at most this (degrees) ...
@@ -268,6 +271,8 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
             min_length, int | float | np.integer | np.floating) or not (
             math.isfinite(min_length) and 0 < min_length <= 1):
         raise ValueError(f"min_length must be in (0, 1], got {min_length!r}")
+    if min(gray.shape) < DETECTOR_MIN_SIDE:
+        return np.zeros((0, 2), np.complex128)
     side = float(max(gray.shape))
     # The fast line detector (Canny edges fitted by lines; its Canny thresholds are the
     # confidence) finds thin lines over texture in pieces, 7-11 ms on a 256 x 192 working

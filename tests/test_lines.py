@@ -284,6 +284,15 @@ def test_the_detection_side_follows_the_input_between_the_map_and_its_bound():
     assert detection_side((100, 120), 256) == 256
 
 
+def test_an_image_too_small_for_the_detector_has_no_segments():
+    # OpenCV's fast line detector asserts on an image under 6 px on a side.
+    for shape in [(2, 2), (3, 2), (5, 300), (300, 5)]:
+        image = np.random.default_rng(0).integers(0, 256, shape, dtype=np.uint8)
+        assert find_segments(image).shape == (0, 2)
+        assert detect_lines(image, importance=np.zeros(shape, np.float32)).shape == (0, 2)
+    assert find_segments(np.zeros((6, 6), np.uint8)).shape == (0, 2)  # accepted, flat
+
+
 def test_merge_joins_collinear_pieces_only():
     pieces = np.array([[0 + 0j, 40 + 0.3j], [45 + 0.4j, 90 + 0.5j],  # collinear, gap 5
                        [0 + 6j, 90 + 6j],  # parallel, 6 px away

@@ -347,3 +347,19 @@ def test_the_lines_of_a_large_input_are_detected_at_their_own_scale(monkeypatch)
     # Read on the 256 px working map, where the 3 px line is 0.6 px wide, it is lost.
     monkeypatch.setattr(lines, "DETECTION_SCALE", 0.0)
     assert coverage(run(image, aspect="1:1", lines="auto", crop="none")) < 0.5
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 3), (3, 2), (5, 8, 3), (6, 12)])
+def test_lines_on_an_input_too_small_for_the_detector_change_nothing(shape):
+    """Under 6 px on a side OpenCV's detector asserts: such inputs have no lines, and
+    lines="auto" ends as lines="none" does (the same result, or a ValueError)."""
+    image = np.random.default_rng(1).integers(0, 256, shape, dtype=np.uint8)
+    try:
+        plain = run(image, aspect="1:1", lines="none")
+    except ValueError:
+        with pytest.raises(ValueError):  # not OpenCV's assertion
+            run(image, aspect="1:1", lines="auto")
+        return
+    result = run(image, aspect="1:1", lines="auto")
+    assert result.lines.shape == (0, 2) and result.line_bending.shape == (0,)
+    np.testing.assert_array_equal(result.image, plain.image)
