@@ -111,8 +111,14 @@ FLD_DISTANCE = 1.414
 #: Shortest side the fast line detector accepts (OpenCV asserts on a smaller image); an
 #: image under it has no segments.
 DETECTOR_MIN_SIDE = 6
-#: Canny thresholds of the fast line detector: the contrast a piece needs.
-CANNY_LOW, CANNY_HIGH = 50.0, 50.0
+#: Canny thresholds of the fast line detector: the contrast a piece needs. Lines whose
+#: contrast fades over the background were found in part only (18 of 34 bent lines of
+#: the 96 held-out scenes of bench/lines.py at 640 px). Lines over 1 px off straight /
+#: scenes with an object worse by over 0.01, the 60 scenes and the 96, at 640 px and
+#: 1 MP: 50 (before) 10/14, 34/18, 19/8, 52/18; 40 12/13, 32/16 at 640 px; 30 11/13,
+#: 27/15, 22/8, 47/19 (with the crop 7/11 and 17/10 against 7/12 and 21/12); 20 10/15,
+#: 23/17, 19/7, 42/14, but a photo's line (motorcycle) then bent 1.13 px.
+CANNY_LOW, CANNY_HIGH = 30.0, 30.0
 #: Two pieces are collinear if their directions differ by at most this (degrees) ...
 MERGE_ANGLE = 3.0
 #: ... each one's endpoints lie this close to the other's line (working pixels) ...
@@ -159,10 +165,11 @@ MAX_LINES = 32
 #: the working map's side (256 px for the default cells) and :data:`DETECTION_MAX_SIDE`.
 #: On the 256 px map a line keeps the width it has at 640 px only in a 640 px input; a
 #: 4 px line of a 1 MP input shrank to 0.9 px there, and its edges often went unseen. At
-#: ``0.4`` (462 px for 1 MP) the generated scenes of ``bench/lines.py`` at 1 MP left 19
-#: instead of 38 of 144 lines more than 1 px off straight, 52 instead of 85 of 229 on 96
-#: other scenes (seeds 12-35); the objects worse by over 0.01 went from 12 to 8 and from
-#: 13 to 18 of them. Inputs up to 640 px are read on the map as before.
+#: ``0.4`` (462 px for 1 MP; Canny thresholds of 50 then) the generated scenes of
+#: ``bench/lines.py`` at 1 MP left 19 instead of 38 of 144 lines more than 1 px off
+#: straight, 52 instead of 85 of 229 on 96 other scenes (seeds 12-35); the objects worse
+#: by over 0.01 went from 12 to 8 and from 13 to 18 of them. Inputs up to 640 px are read
+#: on the map as before.
 DETECTION_SCALE = 0.4
 #: The detector's time grows with its image: 7 ms on a grass texture's 256 px map, 43
 #: ms at 512 px (2,258 pieces to merge).
