@@ -927,7 +927,7 @@ def _solve_without_foldovers(
 
     deformed: NDArray[np.complex128] | None = None
     term: sp.csr_matrix | None = None  # the line term of the last solve kept (None: first)
-    start = weights.copy()
+    start = weights  # never changed in place: every round makes new weights
     line_scale = 1.0  # the factor on the line term (FOLDOVER_LINE_SCALES)
 
     def attempt(trial: NDArray[np.float64]):
