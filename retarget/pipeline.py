@@ -110,6 +110,15 @@ MAX_POINTS = 64
 CELLS_ACROSS = 32
 #: Smallest default cell edge, in pixels.
 MIN_CELL = 6.0
+#: Fewest cells across the shorter side by default, and fewest a given ``cell`` may leave
+#: there with the sliding border. That border constrains points of the image's sides
+#: through the faces they cross; a mesh not much finer than the image leaves those rows
+#: dependent, and the solve singular. Over 15,700 calls on images from 2 x 2 to 25 x 49
+#: pixels (five aspects, each mesh kind), a cell of a quarter or a third of the shorter
+#: side solved every one, a half failed 1-3 times, the former default (6 px whatever the
+#: size) on 262 of 670 sliding calls (images under 24 px across); the fixed border never.
+MIN_CELLS_ACROSS = 4
+SLIDING_MIN_CELLS_ACROSS = 3
 #: Working resolution of the importance map: at least this many map pixels per cell edge,
 #: and at least 256 on the long side.
 MAP_PIXELS_PER_CELL = 6.0
@@ -343,7 +352,9 @@ def retarget(
         Barycentric family inside each cell (:data:`retarget.FAMILIES`).
     cell : float, optional
         Cell edge in input pixels. Default: :func:`default_cell`, the shorter side / 32
-        (at least 6 px), so the solve has about two thousand unknowns at any resolution.
+        (at least 6 px, at most the shorter side / 4), so the solve has about two
+        thousand unknowns at any resolution. With the sliding border, at most the
+        shorter side / 3 (:data:`SLIDING_MIN_CELLS_ACROSS`).
     boundary : {"sliding", "fixed"}
         ``"sliding"``: the image border slides along the target rectangle's sides
         (:func:`retarget.constraints.sliding_border`: border points, not the zig-zag
@@ -437,7 +448,8 @@ def retarget(
         raise ValueError(f"coordinates must be one of {FAMILIES}, got {coordinates!r}")
     if boundary not in ("sliding", "fixed"):
         raise ValueError(f"boundary must be 'sliding' or 'fixed', got {boundary!r}")
-    edge = default_cell(cols, rows) if cell is None else _check_cell(cell, cols, rows)
+    edge = default_cell(cols, rows) if cell is None else _check_cell(
+        cell, cols, rows, sliding=boundary == "sliding")
     crop_mode = check_crop(crop)
     check_lines(lines, line_min_length, line_weight)
     handles = check_points(points, (cols, rows), (out_width, out_height))
@@ -1158,11 +1170,13 @@ def _relevant_folds(
 
 
 def default_cell(width: int, height: int) -> float:
-    """Default cell edge: the shorter side / 32, at least 6 pixels."""
-    return max(MIN_CELL, min(width, height) / CELLS_ACROSS)
+    """Default cell edge: the shorter side / 32, at least 6 pixels, at most the shorter
+    side / 4 (:data:`MIN_CELLS_ACROSS`: images under 24 pixels across)."""
+    short = min(width, height)
+    return min(max(MIN_CELL, short / CELLS_ACROSS), short / MIN_CELLS_ACROSS)
 
 
-def _check_cell(cell: float, width: int, height: int) -> float:
+def _check_cell(cell: float, width: int, height: int, sliding: bool = True) -> float:
     if isinstance(cell, bool) or not isinstance(cell, int | float | np.integer | np.floating):
         raise ValueError(f"cell must be a number of pixels, got {cell!r}")
     value = float(cell)
@@ -1170,6 +1184,12 @@ def _check_cell(cell: float, width: int, height: int) -> float:
         raise ValueError(f"cell must be at least 2 pixels, got {cell!r}")
     if value > max(width, height):
         raise ValueError(f"cell must be at most the image's longer side, got {cell!r}")
+    largest = min(width, height) / SLIDING_MIN_CELLS_ACROSS
+    if sliding and value > largest:
+        raise ValueError(
+            f"cell must be at most the shorter side / {SLIDING_MIN_CELLS_ACROSS} "
+            f"({largest:g} px) with the sliding border, got {cell!r}: a coarser mesh "
+            "leaves the border's constraints dependent")
     if (width / value) * (height / value) > 250_000:
         raise ValueError(f"cell {cell!r} gives more than 250,000 cells; use a larger cell")
     return value

@@ -85,6 +85,10 @@ def target_size(
         out = (int(out_w), int(out_h))
     out_w, out_h = out
     if min(out_w, out_h) < 2:
+        if aspect is not None:
+            raise ValueError(
+                f"aspect {aspect!r} of a {width} x {height} image gives {out_w} x {out_h} "
+                "pixels: the output must be at least 2 x 2")
         raise ValueError(f"size must be at least 2 x 2 pixels, got {out_w} x {out_h}")
     if max(out_w, out_h) > MAX_SIDE:
         raise ValueError(f"size must be at most {MAX_SIDE} pixels a side, got {out_w} x {out_h}")

@@ -926,7 +926,9 @@ class _QuasiDefiniteLDL:
         # generic right-hand side shrinks, and a vanishing pivot of the energy on the
         # constraints' null space still makes it huge; but the multipliers' response
         # (G H^-1 G^T)^-1 and |K| grow with the term, and at line weights of 2048 and more
-        # made well-posed photo systems read as singular.
+        # made well-posed photo systems read as singular. The norm it is weighed against
+        # is the energy's system alone too: rho from |Q| with the term inflated it by up
+        # to 60 times (a 13 x 38 image with lines read 2.8e12 against 4.7e10 without).
         self.condition = None
         if not probe:
             return
@@ -935,7 +937,7 @@ class _QuasiDefiniteLDL:
             norm = self.system_norm
         else:
             growth = _condition_probe(self.solve, n + rows, np.float64, n)
-            norm = self._kkt_norm(scale)
+            norm = self._kkt_norm(scale, scale / self._g_norm**2 if rows else 0.0)
         if growth > CONDITION_LIMIT / norm:
             raise _vanishing_pivot()
         self.condition = growth * norm
@@ -958,9 +960,11 @@ class _QuasiDefiniteLDL:
             )
         self._factored = True
 
-    def _kkt_norm(self, q_norm: float) -> float:
-        """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``."""
-        return max(q_norm + self._rho * self._gram_norm + self._g_t_norm, self._g_norm)
+    def _kkt_norm(self, q_norm: float, rho: float | None = None) -> float:
+        """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``
+        (``rho``: the system's own by default)."""
+        rho = self._rho if rho is None else rho
+        return max(q_norm + rho * self._gram_norm + self._g_t_norm, self._g_norm)
 
     def _regularised_solve(self, rhs: NDArray) -> NDArray:
         """``K^-1 rhs``: ``x = P^-1 (t + G^T s / delta)``, ``mu = (G x - s) / delta``."""

@@ -1,5 +1,6 @@
 """End to end: retarget(image, aspect=...) on generated scenes and real photographs."""
 
+import dataclasses
 import warnings
 
 import cv2
@@ -7,10 +8,13 @@ import numpy as np
 import pytest
 from skimage import data
 
+from retarget.constraints import sliding_border
 from retarget.energy import energy, face_distortion
 from retarget.importance import importance_map
 from retarget.pipeline import (
     MAX_ASPECT,
+    MIN_CELLS_ACROSS,
+    SLIDING_MIN_CELLS_ACROSS,
     default_cell,
     parse_aspect,
     retarget,
@@ -176,6 +180,72 @@ def test_aspect_and_size_rules():
     assert target_size(640, 480, size=(100, 80)) == (100, 80)
     assert default_cell(640, 480) == 15.0
     assert default_cell(64, 48) == 6.0
+    assert default_cell(20, 10) == 10 / MIN_CELLS_ACROSS  # under 24 px across
+    assert default_cell(3, 2) == 0.5
+
+
+def border_residual(result) -> float:
+    """Largest miss of the sliding border's constraints by a result (of its window, when
+    cropped), in output pixels."""
+    mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - result.mesh.origin,
+                               origin=0j)
+    height, width = result.image.shape[:2]
+    border = sliding_border(mesh, float(width), float(height))
+    deformed = result.deformed
+    at_vertices = deformed[border.coordinate_vertices]
+    coordinates = np.where(border.coordinate_axes == 0, at_vertices.real, at_vertices.imag)
+    at_points = border.row_operator @ deformed
+    rows = np.where(border.row_axes == 0, at_points.real, at_points.imag)
+    return float(max(np.abs(coordinates - border.coordinate_values).max(initial=0.0),
+                     np.abs(rows - border.row_values).max(initial=0.0)))
+
+
+@pytest.mark.parametrize("mesh", ["hexagon", "square", "triangle"])
+def test_tiny_images_solve_at_every_aspect(mesh):
+    # With a 6 px cell whatever the size, images under 24 px across had meshes hardly finer
+    # than themselves: the sliding border's rows through the few faces its sides cross
+    # depended on each other, and 262 of 670 such calls raised "singular" (some crashed in
+    # SuperLU, the fallback). The default cell now leaves 4 cells across.
+    rng = np.random.default_rng(5)
+    for rows, cols in ((2, 3), (3, 40), (5, 12), (10, 20), (12, 12), (13, 38), (23, 23)):
+        image = rng.integers(0, 256, (rows, cols, 3), dtype=np.uint8)
+        for aspect in ("1:1", "16:9", "9:16", "2:1"):
+            try:
+                out_width, out_height = target_size(cols, rows, aspect=aspect)
+            except ValueError:
+                continue  # an output under 2 x 2 pixels, or beyond the 8x scale limit
+            result = retarget(image, aspect=aspect, mesh=mesh)
+            assert result.image.shape == (out_height, out_width, 3)
+            assert result.diagnostics["cell"] <= min(rows, cols) / MIN_CELLS_ACROSS
+            assert np.all(np.isfinite(result.deformed))
+            assert border_residual(result) < 1e-9 * max(out_width, out_height)
+
+
+def test_tiny_images_with_lines_and_handles_solve():
+    # The condition probe of a solve with a line term weighed x's response against a norm
+    # inflated by the term (13 x 38 images with lines read as singular); handles add rows.
+    rng = np.random.default_rng(6)
+    for rows, cols in ((13, 38), (15, 44), (9, 9)):
+        image = rng.integers(0, 256, (rows, cols, 3), dtype=np.uint8)
+        for aspect in ("1:1", "16:9", "2:1"):
+            out_width, _ = target_size(cols, rows, aspect=aspect)
+            retarget(image, aspect=aspect, lines="auto")
+            retarget(image, aspect=aspect, points=[((cols / 2, rows / 2), (out_width / 2, None))])
+
+
+def test_a_cell_too_coarse_for_the_sliding_border_is_refused():
+    image = np.full((30, 60, 3), 128, np.uint8)
+    with pytest.raises(ValueError, match=f"cell must be at most the shorter side / "
+                       f"{SLIDING_MIN_CELLS_ACROSS} \\(10 px\\)"):
+        retarget(image, aspect="1:1", cell=12)
+    assert retarget(image, aspect="1:1", cell=10).image.shape == (30, 30, 3)
+    # The fixed border constrains vertices only: any cell up to the longer side solves.
+    assert retarget(image, aspect="1:1", cell=25, boundary="fixed").image.shape == (30, 30, 3)
+
+
+def test_an_aspect_leaving_under_two_pixels_is_refused_by_name():
+    with pytest.raises(ValueError, match="aspect '16:9' of a 2 x 2 image gives 2 x 1"):
+        retarget(np.zeros((2, 2, 3), np.uint8), aspect="16:9")
 
 
 @pytest.mark.parametrize(

@@ -804,6 +804,21 @@ def reweighted_extra(extra, seed: int):
                          shape=extra.shape)
 
 
+def test_a_heavy_extra_term_does_not_read_as_ill_conditioned():
+    # The condition probe with an extra term reads the unknowns' response against the
+    # energy's scale; its norm took rho from |Q| with the term, so a term 1000 times heavier
+    # read a condition 7,000 times larger (well-posed systems reported singular).
+    mesh, problems = real_problems("hexagon")
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 70))
+    extra = symmetric_extra(mesh.vertices.size, 84)
+    for name in ("sliding border", "border and points"):
+        constraints = problems[name]
+        light, heavy = (ConformalSolver(matrix, constraints, extra=scale * extra)
+                        .condition_estimate for scale in (1.0, 1e3))
+        alone = ConformalSolver(matrix, constraints).condition_estimate
+        assert heavy < 30 * light and heavy < 30 * alone, name
+
+
 def test_refactor_with_a_new_extra_term_equals_a_fresh_solver():
     """A new extra of the current one's pattern keeps the index maps and the symbolic
     analysis; one of another pattern, or None, makes them anew; all solve as a fresh

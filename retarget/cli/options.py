@@ -291,7 +291,8 @@ def add_retarget_arguments(parser: argparse.ArgumentParser, *,
                         help="barycentric coordinates inside each cell: "
                         f"{', '.join(FAMILIES)} (default: %(default)s)")
     method.add_argument("--cell", type=_cell, metavar="PX",
-                        help="cell edge in input pixels (default: shorter side / 32, >= 6)")
+                        help="cell edge in input pixels (default: shorter side / 32, >= 6; at most "
+                        "the shorter side / 3 with the sliding boundary)")
     method.add_argument("--boundary", choices=("sliding", "fixed"), default="sliding",
                         help="boundary vertices slide along the sides, or are stretched into "
                         "place (default: %(default)s)")
