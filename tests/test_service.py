@@ -116,6 +116,22 @@ def test_retarget_png_equals_the_library_result(client: TestClient, photo_png: b
     assert "render;dur=" in response.headers["server-timing"]
 
 
+def test_tiny_uploads_are_retargeted_or_refused_by_name(client: TestClient) -> None:
+    # Icons and thumbnails: under 24 px across the mesh used to be too coarse for the
+    # sliding border (422 "singular", or a worker lost to a crash in the LU fallback).
+    rng = np.random.default_rng(7)
+    for rows, cols, aspect in ((12, 12, "16:9"), (3, 40, "2:1"), (13, 38, "1:1"),
+                               (10, 20, "9:16")):
+        png = encode_image(rng.integers(0, 256, (rows, cols, 3), dtype=np.uint8), "png")
+        response = post(client, png, {"aspect": aspect})
+        assert response.status_code == 200, response.text
+        width, height = target_size(cols, rows, aspect=aspect)
+        assert decode_image(response.content).image.shape == (height, width, 3)
+    tiny = encode_image(np.zeros((2, 2, 3), np.uint8), "png")
+    body = assert_problem(post(client, tiny, {"aspect": "16:9"}), 422, "invalid-parameter")
+    assert "aspect '16:9' of a 2 x 2 image gives 2 x 1" in body["detail"]
+
+
 def test_json_diagnostics_say_when_the_identity_shortcut_answered(
         client: TestClient, photo_png: bytes, photo: np.ndarray) -> None:
     def diagnostics(width: int, height: int) -> dict[str, Any]:
