@@ -490,7 +490,10 @@ def retarget(
         pending = executor.submit(geometry) if executor is not None else None
         tic = time.perf_counter()
         use_lines = lines == "auto" and boundary == "sliding"
-        if use_lines or reads_image(importance, importance_mode):
+        # A crop candidate is given the segments found in the whole input (_cropped).
+        given_lines = _GIVEN_SEGMENTS.get() if use_lines else None
+        detect = use_lines and given_lines is None
+        if detect or reads_image(importance, importance_mode):
             small, _ = working_image(source, map_side)
         else:
             # Only the map's shape is read (the user's map alone, and every crop
@@ -498,7 +501,7 @@ def retarget(
             small = np.zeros(map_shape, dtype=np.uint8)
         # The line detector (OpenCV, releasing the GIL) runs in the geometry's thread too.
         found_lines = (executor.submit(_detected_segments, source, small, line_min_length)
-                       if use_lines and executor is not None else None)
+                       if detect and executor is not None else None)
         layers = importance_layers(
             small, importance, user_map=importance_map, protect_mask=protect_mask,
             mode=importance_mode,
@@ -524,8 +527,9 @@ def retarget(
             face_importance=per_face, face_protection=protected)
 
     tic = time.perf_counter()
-    found = (found_lines.result() if found_lines is not None else
-             _detected_segments(source, small, line_min_length) if use_lines else None)
+    found = (found_lines.result() if found_lines is not None else given_lines
+             if given_lines is not None else
+             _detected_segments(source, small, line_min_length) if detect else None)
     segments = _line_segments(found, importance_small, grid, line_min_length)
     line_matrix = line_solver = remeasure = None
     if segments.shape[0] and line_weight > 0:
@@ -564,7 +568,7 @@ def retarget(
                        accuracy=accuracy, threads=threads, lines=lines,
                        line_min_length=line_min_length, line_weight=line_weight)
         cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
-                           (out_width, out_height), options)
+                           (out_width, out_height), options, found)
         seconds = time.perf_counter() - tic
         if cropped is not None:
             cropped.timings["crop"] = seconds
@@ -603,6 +607,12 @@ def retarget(
 #: before rendering (``image`` None), and only the window kept is rendered.
 _SOLVE_ONLY: contextvars.ContextVar[bool] = contextvars.ContextVar(
     "retarget_solve_only", default=False)
+#: Set while :func:`_cropped` solves a candidate with ``lines="auto"``: the segments the
+#: whole input's detector found, clipped to the window (:func:`_window_segments`), in the
+#: form :func:`_detected_segments` returns; the candidate does not detect again.
+_GIVEN_SEGMENTS: contextvars.ContextVar[tuple[NDArray[np.complex128], tuple[int, int]] | None
+                                        ] = contextvars.ContextVar(
+    "retarget_given_segments", default=None)
 
 
 def _rendered(
@@ -1056,9 +1066,12 @@ def _cropped(
     pixel_faces: NDArray[np.intp],
     out_size: tuple[int, int],
     options: dict[str, Any],
+    found: tuple[NDArray[np.complex128], tuple[int, int]] | None = None,
 ) -> RetargetResult | None:
     """The best crop-and-warp result if it scores better than the warp alone (``grid``,
-    ``deformed``), else None (:mod:`retarget.crop`)."""
+    ``deformed``), else None (:mod:`retarget.crop`). ``found``: the segments
+    :func:`_detected_segments` found in the whole input (``lines="auto"``), which every
+    candidate window takes its part of."""
     rows, cols = source.shape[:2]
     out_width, out_height = out_size
     axis = 0 if out_width / cols < out_height / rows else 1
@@ -1092,6 +1105,10 @@ def _cropped(
         # computed again, and every candidate is scored on the map the warp alone had.
         map_part = _map_window(importance.shape, part, (rows, cols))
         token = _SOLVE_ONLY.set(True)
+        # The window's part of the whole input's segments, rather than the detector again
+        # on the window (20-30 ms a candidate at 1 MP, and read at a coarser scale).
+        given = _GIVEN_SEGMENTS.set(None if found is None else _window_segments(
+            found, (rows, cols), axis, start, stop, options["line_min_length"]))
         try:
             result = retarget(
                 source[part], size=out_size, crop="none",
@@ -1100,6 +1117,7 @@ def _cropped(
                 **{**options, "importance": "none", "importance_mode": "replace"},
             )
         finally:
+            _GIVEN_SEGMENTS.reset(given)
             _SOLVE_ONLY.reset(token)
         score = (warp_score(result.mesh, result.deformed, mean_importance_per_face(
             result.mesh, result.importance), scale) + LOST_WEIGHT * window[1]
@@ -1131,6 +1149,45 @@ def _cropped(
         crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
         timings=dict(result.timings), lines=result.lines + offset,
     )
+
+
+def _window_segments(
+    found: tuple[NDArray[np.complex128], tuple[int, int]],
+    image_shape: tuple[int, int],
+    axis: int,
+    start: int,
+    stop: int,
+    min_length: float,
+) -> tuple[NDArray[np.complex128], tuple[int, int]]:
+    """The segments :func:`_detected_segments` found in an input of ``image_shape``,
+    clipped to its window ``start:stop`` along ``axis`` (0: columns, 1: rows), in the
+    window's pixel-centre coordinates with the window's shape: what the detector would
+    return on the window, but for lines it would find only there. Parts shorter than
+    ``min_length`` of the window's longer side are dropped, as the detector drops
+    segments shorter than that; the rest stay longest first."""
+    segments, shape = found
+    rows, cols = image_shape
+    # Detector pixel centres -> area coordinates of the input.
+    area = segments + (0.5 + 0.5j)
+    area = area.real * (cols / shape[1]) + 1j * area.imag * (rows / shape[0])
+    along = area.real if axis == 0 else area.imag
+    low, high = along[:, 0], along[:, 1]
+    span = high - low
+    safe = np.where(span == 0, 1.0, span)
+    # The part of each segment inside [start, stop] along the axis: t in [t0, t1].
+    t_start, t_stop = (start - low) / safe, (stop - low) / safe
+    t0 = np.where(span == 0, np.where((low >= start) & (low <= stop), 0.0, 1.0),
+                  np.clip(np.minimum(t_start, t_stop), 0.0, 1.0))
+    t1 = np.where(span == 0, np.where((low >= start) & (low <= stop), 1.0, 0.0),
+                  np.clip(np.maximum(t_start, t_stop), 0.0, 1.0))
+    vector = area[:, 1] - area[:, 0]
+    clipped = np.stack([area[:, 0] + t0 * vector, area[:, 0] + t1 * vector], axis=1)
+    shift = start if axis == 0 else 1j * start
+    window = (rows, stop - start) if axis == 0 else (stop - start, cols)
+    length = np.abs(clipped[:, 1] - clipped[:, 0])
+    kept = (t1 > t0) & (length >= min_length * max(window))
+    order = np.argsort(-length[kept], kind="stable")
+    return clipped[kept][order] - shift - (0.5 + 0.5j), window
 
 
 def _map_window(map_shape: tuple[int, int], part: tuple, image_shape: tuple[int, int]

@@ -141,6 +141,61 @@ def test_a_crop_reports_lines_in_source_coordinates():
                        line_bending(result.mesh, result.deformed, result.lines))
 
 
+def test_window_segments_clip_the_whole_input_s_segments_to_the_window():
+    """A crop candidate takes its part of the segments found in the whole input, in the
+    window's pixel-centre coordinates, as the detector would report them there."""
+    # Found on a detector image of half the input's size (400 x 300 of 800 x 600).
+    found = np.array([[50 + 20j, 150 + 20j],  # inside columns 80-700 of the input
+                      [20 + 100j, 380 + 100j],  # crosses both window edges
+                      [10 + 200j, 30 + 280j],  # left of the window
+                      [330 + 10j, 360 + 290j],  # slanted, its lower part outside
+                      [100 + 50j, 100 + 60j]])  # inside but short
+    segments, shape = pipeline._window_segments((found, (300, 400)), (600, 800), 0, 80,
+                                                700, 0.1)
+    assert shape == (600, 620)
+    area = (found + (0.5 + 0.5j)) * 2  # area coordinates of the input
+    # Longest first: the crossing one (620 px), the slanted one, the inner one (200 px).
+    expected_crossing = np.array([80 + area[1, 0].imag * 1j, 700 + area[1, 1].imag * 1j])
+    np.testing.assert_allclose(segments[0] + (0.5 + 0.5j) + 80, expected_crossing)
+    np.testing.assert_allclose(segments[2] + (0.5 + 0.5j) + 80, area[0])
+    slanted = segments[1] + (0.5 + 0.5j) + 80
+    assert slanted[0] == pytest.approx(area[3, 0])
+    assert slanted[1].real == pytest.approx(700)
+    # On the input's own line through those points.
+    direction = area[3, 1] - area[3, 0]
+    assert abs(((slanted[1] - area[3, 0]) / direction).imag) < 1e-12
+    assert segments.shape == (3, 2)  # the one outside and the short one dropped
+    # Rows (axis 1) the same way; a horizontal segment at a row outside is dropped.
+    rows, shape = pipeline._window_segments((found, (300, 400)), (600, 800), 1, 100, 500,
+                                            0.1)
+    assert shape == (400, 800)
+    assert np.all((rows.imag >= -0.5 - 1e-9) & (rows.imag <= 399.5 + 1e-9))
+    assert not np.any(np.isclose(rows.imag, area[0, 0].imag - 100 - 0.5))
+
+
+def test_crop_candidates_take_the_input_s_segments_instead_of_detecting_again(monkeypatch):
+    from conftest import bench_module
+
+    _, image, _, _ = next(bench_module("lines").random_scenes(640, 480, range(4, 5)))
+    calls = []
+    detect = pipeline._detected_segments
+
+    def counted(*args):
+        calls.append(args[0].shape)
+        return detect(*args)
+
+    monkeypatch.setattr(pipeline, "_detected_segments", counted)
+    result = run(image, aspect="9:16", crop="auto", lines="auto")
+    assert result.diagnostics["crop"] > 0 and result.lines.shape[0] >= 1
+    assert calls == [image.shape]  # the whole input only, not each window
+    # The kept window's lines lie on lines found in the whole input.
+    whole = run(image, aspect="9:16", crop="none", lines="auto").lines
+    direction = whole[:, 1] - whole[:, 0]
+    for ends in result.lines:
+        across = np.abs(((ends[:, None] - whole[:, 0]) / direction).imag * np.abs(direction))
+        assert across.max(axis=0).min() < 1.0  # both ends on one of them
+
+
 @pytest.mark.parametrize(("options", "name"), [
     ({"lines": "yes"}, "lines"),
     ({"lines": True}, "lines"),
