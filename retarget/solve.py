@@ -916,7 +916,10 @@ class _QuasiDefiniteLDL:
         symbolic = self._symbolic
         if not (symbolic.factor is not None and _same_pattern(
                 (q_ff.indptr, q_ff.indices), symbolic.q_pattern)):
-            symbolic.key = _pattern_key(q_ff, self._g)  # the pool's key of the new pattern
+            if symbolic.q_pattern is not None:
+                # The pool's key of the new pattern. A symbolic never assembled is the
+                # constructor's, keyed by this Q already (0.5 ms at 1 MP, each line job).
+                symbolic.key = _pattern_key(q_ff, self._g)
             symbolic.assemble(q_ff, self._gram)
         self._numeric()
         # A bound of the row-sum norm of [[H, G^T], [G, 0]].

@@ -620,6 +620,13 @@ def test_a_collected_solver_hands_its_symbolic_analysis_to_the_next_of_its_patte
     expected = ConformalSolver(matrix, constraints, method="lu").solve()
     assert relative_error(reused.solve(), expected) < 1e-9
     assert relative_error(alive.solve(), expected) < 1e-9
+    # One refactorised onto another pattern goes back to the pool under that pattern.
+    extra = symmetric_extra(mesh.vertices.size, 62)
+    alive.refactor(matrix, extra=extra)
+    moved = alive._core.factor._symbolic
+    del alive
+    gc.collect()
+    assert ConformalSolver(matrix, constraints, extra=extra)._core.factor._symbolic is moved
 
 
 @pytest.mark.parametrize("method", ["ldl", "lu"])
