@@ -1162,7 +1162,7 @@ def _window_segments(
     """The segments :func:`_detected_segments` found in an input of ``image_shape``,
     clipped to its window ``start:stop`` along ``axis`` (0: columns, 1: rows), in the
     window's pixel-centre coordinates with the window's shape: what the detector would
-    return on the window, but for lines it would find only there. Parts shorter than
+    return on the window, less lines it would find there alone. Parts shorter than
     ``min_length`` of the window's longer side are dropped, as the detector drops
     segments shorter than that; the rest stay longest first."""
     segments, shape = found

@@ -165,12 +165,13 @@ def test_window_segments_clip_the_whole_input_s_segments_to_the_window():
     direction = area[3, 1] - area[3, 0]
     assert abs(((slanted[1] - area[3, 0]) / direction).imag) < 1e-12
     assert segments.shape == (3, 2)  # the one outside and the short one dropped
-    # Rows (axis 1) the same way; a horizontal segment at a row outside is dropped.
+    # Rows (axis 1) the same way: the horizontal one at row 41 is outside rows 100-500,
+    # the one at row 201 inside whole (and longest), the short one dropped.
     rows, shape = pipeline._window_segments((found, (300, 400)), (600, 800), 1, 100, 500,
                                             0.1)
-    assert shape == (400, 800)
+    assert shape == (400, 800) and rows.shape == (3, 2)
+    np.testing.assert_allclose(rows[0] + (0.5 + 0.5j) + 100j, area[1])
     assert np.all((rows.imag >= -0.5 - 1e-9) & (rows.imag <= 399.5 + 1e-9))
-    assert not np.any(np.isclose(rows.imag, area[0, 0].imag - 100 - 0.5))
 
 
 def test_crop_candidates_take_the_input_s_segments_instead_of_detecting_again(monkeypatch):
