@@ -118,6 +118,14 @@ REFINEMENT_STEPS = 10
 REFINEMENT_TOLERANCE = 1e-14
 #: Factorisation methods of :class:`ConformalSolver`.
 METHODS = ("auto", "ldl", "lu")
+#: SuperLU's panel size (scipy's default 10). On singular KKT systems its supernodal
+#: panel updates called BLAS with illegal arguments ("On entry to DTRSV parameter number
+#: 6 had an illegal value", SuperLU issue 46), which can corrupt memory: a sweep over
+#: small images crashed the process twice. Over 343 such systems the default printed 784
+#: of those calls, panels of one column none; a 1 MP KKT system (3,624 unknowns)
+#: factorised in 25.4 ms against 26.6, a complex vertex-constraint system in 3.3 against
+#: 4.7 ms.
+SUPERLU_PANEL_SIZE = 1
 #: Symbolic LDL^T analyses kept per pattern for reuse (one per concurrent solve).
 SYMBOLIC_PER_PATTERN = 2
 #: Relative tolerance for two duplicated constraints to count as equal.
@@ -798,13 +806,15 @@ class _SuperLUKKT:
             # 1 % of its column's largest entry) with COLAMD. On a 3,000-unknown border
             # sliding problem this fills 2.4 times less and factorises 6 times faster than
             # minimum degree on A^T + A with full partial pivoting.
-            options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01}
+            options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01,
+                       "panel_size": SUPERLU_PANEL_SIZE}
             if known is not None:
                 # The ordering of an earlier system with this pattern: assemble the
                 # symmetrically permuted matrix and factorise it in its natural order
                 # (COLAMD itself is a quarter of the factorisation time).
                 self._order = known[0]
-                options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01}
+                options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01,
+                           "panel_size": SUPERLU_PANEL_SIZE}
             system = _kkt_matrix(q_ff, g_f, None if known is None else known[1])
         else:
             system = q_ff
@@ -812,6 +822,7 @@ class _SuperLUKKT:
                 "permc_spec": "MMD_AT_PLUS_A",
                 "diag_pivot_thresh": 0.0,
                 "options": {"SymmetricMode": True},
+                "panel_size": SUPERLU_PANEL_SIZE,
             }
         # The matrix as factorised: permuted by self._order when that is set.
         self.system = system

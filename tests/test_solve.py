@@ -648,6 +648,24 @@ def test_a_singular_refactorisation_is_reported_and_not_solved_with(method):
     assert relative_error(solver.solve(), fresh) < 1e-12
 
 
+@pytest.mark.parametrize("size", [(40.0, 3.0), (34.0, 4.0)])
+def test_superlu_reports_a_singular_kkt_system_without_illegal_blas_calls(capfd, size):
+    # A mesh hardly finer than its rectangle leaves the sliding border's rows dependent.
+    # SuperLU's default panels then called BLAS with illegal arguments on the KKT system
+    # (printed "On entry to DTRSV parameter number 6 had an illegal value"; it can corrupt
+    # memory): it must report the system singular, and call nothing illegal.
+    from retarget.constraints import sliding_border
+
+    width, height = size
+    mesh = regular_mesh("hexagon", width, height, 6.0)
+    border = sliding_border(mesh, height * 16 / 9, height)
+    weights = np.linspace(0.01, 1.0, mesh.faces.shape[0])
+    with pytest.raises(ValueError, match="singular"):
+        ConformalSolver(conformal_energy_matrix(mesh, FAMILY, weights), border, method="lu")
+    captured = capfd.readouterr()
+    assert "illegal value" not in captured.out + captured.err
+
+
 def test_auto_falls_back_to_superlu_when_ldl_refinement_cannot_meet_the_residual(monkeypatch):
     # Without refinement steps a first LDL^T solve leaves 1e-9 to 1e-6 of relative
     # residual, over the 1e-8 the solver checks: "auto" must then solve by SuperLU (the
