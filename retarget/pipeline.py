@@ -527,9 +527,12 @@ def retarget(
             face_importance=per_face, face_protection=protected)
 
     tic = time.perf_counter()
-    found = (found_lines.result() if found_lines is not None else given_lines
-             if given_lines is not None else
-             _detected_segments(source, small, line_min_length) if detect else None)
+    if found_lines is not None:
+        found = found_lines.result()
+    elif detect:
+        found = _detected_segments(source, small, line_min_length)
+    else:
+        found = given_lines  # a crop candidate's, or None without lines
     segments = _line_segments(found, importance_small, grid, line_min_length)
     line_matrix = line_solver = remeasure = None
     if segments.shape[0] and line_weight > 0:
@@ -1167,9 +1170,7 @@ def _window_segments(
     segments shorter than that; the rest stay longest first."""
     segments, shape = found
     rows, cols = image_shape
-    # Detector pixel centres -> area coordinates of the input.
-    area = segments + (0.5 + 0.5j)
-    area = area.real * (cols / shape[1]) + 1j * area.imag * (rows / shape[0])
+    area = _area_coordinates(segments, shape, (cols, rows))
     along = area.real if axis == 0 else area.imag
     low, high = along[:, 0], along[:, 1]
     span = high - low
@@ -1323,14 +1324,18 @@ def _line_segments(
         return np.zeros((0, 2), np.complex128)
     segments, shape = found
     # The detector's pixel centres -> the map's (both grids span the input).
-    area = segments + (0.5 + 0.5j)
-    on_map = (area.real * (importance.shape[1] / shape[1])
-              + 1j * area.imag * (importance.shape[0] / shape[0])) - (0.5 + 0.5j)
+    map_rows, map_cols = importance.shape
+    on_map = _area_coordinates(segments, shape, (map_cols, map_rows)) - (0.5 + 0.5j)
     found = outside_objects(on_map, importance, OBJECT_LEVEL, min_length)[:MAX_LINES]
-    # Working-image pixel centres -> area coordinates of the input.
-    scale_x, scale_y = grid.width / importance.shape[1], grid.height / importance.shape[0]
-    area = found + (0.5 + 0.5j)
-    return area.real * scale_x + 1j * area.imag * scale_y
+    return _area_coordinates(found, importance.shape, (grid.width, grid.height))
+
+
+def _area_coordinates(points: NDArray[np.complex128], shape: tuple[int, int],
+                      size: tuple[float, float]) -> NDArray[np.complex128]:
+    """Pixel centres of a ``shape`` (rows, cols) grid -> area coordinates of a rectangle
+    of ``size`` (width, height) that the grid spans."""
+    area = points + (0.5 + 0.5j)
+    return area.real * (size[0] / shape[1]) + 1j * area.imag * (size[1] / shape[0])
 
 
 def line_term(

@@ -806,15 +806,13 @@ class _SuperLUKKT:
             # 1 % of its column's largest entry) with COLAMD. On a 3,000-unknown border
             # sliding problem this fills 2.4 times less and factorises 6 times faster than
             # minimum degree on A^T + A with full partial pivoting.
-            options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01,
-                       "panel_size": SUPERLU_PANEL_SIZE}
+            options = {"permc_spec": "COLAMD", "diag_pivot_thresh": 0.01}
             if known is not None:
                 # The ordering of an earlier system with this pattern: assemble the
                 # symmetrically permuted matrix and factorise it in its natural order
                 # (COLAMD itself is a quarter of the factorisation time).
                 self._order = known[0]
-                options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01,
-                           "panel_size": SUPERLU_PANEL_SIZE}
+                options = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.01}
             system = _kkt_matrix(q_ff, g_f, None if known is None else known[1])
         else:
             system = q_ff
@@ -822,13 +820,12 @@ class _SuperLUKKT:
                 "permc_spec": "MMD_AT_PLUS_A",
                 "diag_pivot_thresh": 0.0,
                 "options": {"SymmetricMode": True},
-                "panel_size": SUPERLU_PANEL_SIZE,
             }
         # The matrix as factorised: permuted by self._order when that is set.
         self.system = system
         self.system_norm = float(abs(system).sum(axis=1).max()) if system.nnz else 1.0
         try:
-            self.lu = spla.splu(system, **options)
+            self.lu = spla.splu(system, panel_size=SUPERLU_PANEL_SIZE, **options)
         except RuntimeError as error:
             raise ValueError(
                 f"the constrained system is singular ({error}): check that the constraints "
@@ -921,7 +918,7 @@ class _QuasiDefiniteLDL:
         n, rows = self._n, self._g.shape[0]
         self._q = q_ff
         q_norm = _row_sum_norm(q_ff, symmetric=True) or 1.0
-        self._rho = q_norm / self._g_norm**2 if rows else 0.0
+        self._rho = self._rho_for(q_norm)
         self._delta = LDL_REGULARISATION * (scale or q_norm)
         self._tightenings = 0
         symbolic = self._symbolic
@@ -951,7 +948,7 @@ class _QuasiDefiniteLDL:
             norm = self.system_norm
         else:
             growth = _condition_probe(self.solve, n + rows, np.float64, n)
-            norm = self._kkt_norm(scale, scale / self._g_norm**2 if rows else 0.0)
+            norm = self._kkt_norm(scale)
         if growth > CONDITION_LIMIT / norm:
             raise _vanishing_pivot()
         self.condition = growth * norm
@@ -974,11 +971,15 @@ class _QuasiDefiniteLDL:
             )
         self._factored = True
 
-    def _kkt_norm(self, q_norm: float, rho: float | None = None) -> float:
+    def _rho_for(self, q_norm: float) -> float:
+        """The augmentation ``rho = |Q| / |G|^2`` for ``|Q| = q_norm`` (0 without rows)."""
+        return q_norm / self._g_norm**2 if self._g.shape[0] else 0.0
+
+    def _kkt_norm(self, q_norm: float) -> float:
         """The row-sum bound of ``[[Q + rho G^T G, G^T], [G, 0]]`` for ``|Q| = q_norm``
-        (``rho``: the system's own by default)."""
-        rho = self._rho if rho is None else rho
-        return max(q_norm + rho * self._gram_norm + self._g_t_norm, self._g_norm)
+        and its rho (:meth:`_rho_for`): the system's own for its own norm."""
+        return max(q_norm + self._rho_for(q_norm) * self._gram_norm + self._g_t_norm,
+                   self._g_norm)
 
     def _regularised_solve(self, rhs: NDArray) -> NDArray:
         """``K^-1 rhs``: ``x = P^-1 (t + G^T s / delta)``, ``mu = (G x - s) / delta``."""
