@@ -34,6 +34,22 @@ singular Jacobian takes the steepest descent direction), stopped at ``|w - f| <=
 stalls (a strongly distorted cell) is started once more from the face's centre, and
 reported as not converged only if it stalls again.
 
+A pixel's solution must lie in its face's source polygon (within :data:`INSIDE_MARGIN`
+source pixels; the source faces are convex, so this is one half-plane test per edge, and
+one comparison with the inscribed disk for most pixels): a face's formula extended past
+the face is not the warp there, and on strongly distorted faces (near folds, at strong
+aspect changes) Newton from a neighbour's start often converged to such a spurious
+preimage outside the face, or stalled. Over 72 pipeline warps of 18 photos at four
+aspect changes (0.3 MP) 38 sampled 637 pixels from up to 178 px away or from outside the
+mesh with mean value coordinates, 50 sampled 10,246 with Wachspress. Such a pixel, and
+one that did not converge, runs Newton again from seeds spread over the source polygon
+(:func:`_seeded_inverse`, the best by forward residual first); the first converged
+solution inside is taken. A pixel with no solution inside is not written by that face: it
+is left to another face that claims it (a fold) or filled from the nearest covered pixel,
+and counted as not converged. On 36 warps at 1 MP (9 photos, four aspect changes) this
+changed 1,045 of 20.7 million pixels, each by 12 to 122 source pixels, and no other
+pixel; the check cost no measurable time (CPU time, three warps, three runs each).
+
 Coherence. The pixels of a face are visited row by row, left to right. From the fourth
 pixel of a span on, the start is the quadratic extrapolation ``3 z_1 - 3 z_2 + z_3`` of
 the previous three pixels' solutions, each corrected by the last inverse Jacobian applied
@@ -173,6 +189,17 @@ CHORD_RESIDUAL = 30.0
 # Rows of the packed per-face array ``P`` (one array argument keeps calls cheap: numba
 # reference-counts every array passed to a function).
 _PX, _PY, _TX, _TY, _INV_LEN = 0, 1, 2, 3, 4
+
+#: How far outside its face's source polygon (source pixels) a pixel's inverse may lie.
+#: The face's formula extended past the polygon is not the map there, so a solution
+#: outside it is a spurious preimage (module notes); within this margin it differs from
+#: the neighbouring face's map by a fraction of the margin (the maps agree on the edge).
+INSIDE_MARGIN = 0.02
+#: Fractions of the way from the centroid to each vertex and to each edge's midpoint at
+#: which a pixel whose inverse left its face (or did not converge) seeds Newton again.
+SEED_FRACTIONS = (0.3, 0.6, 0.9)
+#: Seeds of least forward residual tried, best first.
+SEED_TRIES = 4
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -646,6 +673,8 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
         sx, sy, tx, ty
     )
     cross = np.empty(n)
+    orientation = _orientation(P, n)
+    inner2 = _inner_radius2(P, n, orientation, scx, scy)
     r0 = max(math.ceil(ymin), 0.0)
     r1 = min(math.floor(ymax), rows - 1.0)
     count = iter_sum = iter_max = failed = 0
@@ -809,6 +838,26 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                         history = 0
                         zx, zy = scx, scy
                 first_in_row = False
+                if family != 3 and not (res <= tol and (
+                        (zx - scx) * (zx - scx) + (zy - scy) * (zy - scy) <= inner2
+                        or _inside_source(P, n, orientation, zx, zy))):
+                    # Not converged, or a spurious preimage outside the face: Newton
+                    # again from seeds over the face, and the span's history restarts.
+                    # A pixel without a preimage inside is left to the other faces
+                    # claiming it (a fold) or to the nearest covered pixel.
+                    history = 0
+                    szx, szy, sres, ssteps, inside = _seeded_inverse(
+                        P, n, p, orientation, wx, wy, tol, max_iter, s_scale, scx, scy)
+                    steps += ssteps
+                    if inside and (sres < res or not _inside_source(
+                            P, n, orientation, zx, zy)):
+                        zx, zy, res = szx, szy, sres
+                    elif not _inside_source(P, n, orientation, zx, zy):
+                        count += 1
+                        iter_sum += steps
+                        iter_max = max(iter_max, steps)
+                        failed += 1
+                        continue
                 source_map[row, col, 0] = zx
                 source_map[row, col, 1] = zy
                 covered[row, col] = 1
@@ -818,6 +867,90 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                 if not res <= tol:
                     failed += 1
     stats[0], stats[1], stats[2], stats[3] = count, iter_sum, iter_max, failed
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _orientation(P, n):
+    """1.0 if the source polygon of ``P`` is positively oriented, else -1.0."""
+    area2 = 0.0
+    for j in range(n):
+        k = j + 1 if j + 1 < n else 0
+        area2 += P[_PX, j] * P[_PY, k] - P[_PX, k] * P[_PY, j]
+    return 1.0 if area2 > 0 else -1.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _inner_radius2(P, n, orientation, cx, cy):
+    """Squared distance from ``c`` to the nearest edge line of the source polygon: a
+    point that near ``c`` is inside (convex polygon, ``c`` inside), one comparison."""
+    inner = math.inf
+    for j in range(n):
+        k = j + 1 if j + 1 < n else 0
+        cross = ((P[_PX, k] - P[_PX, j]) * (cy - P[_PY, j])
+                 - (P[_PY, k] - P[_PY, j]) * (cx - P[_PX, j]))
+        inner = min(inner, orientation * cross * P[_INV_LEN, j])
+    return inner * inner if inner > 0 else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _inside_source(P, n, orientation, zx, zy):
+    """Whether ``z`` lies in the (convex) source polygon of ``P``, or within
+    :data:`INSIDE_MARGIN` of it."""
+    for j in range(n):
+        k = j + 1 if j + 1 < n else 0
+        cross = ((P[_PX, k] - P[_PX, j]) * (zy - P[_PY, j])
+                 - (P[_PY, k] - P[_PY, j]) * (zx - P[_PX, j]))
+        if not orientation * cross * P[_INV_LEN, j] >= -INSIDE_MARGIN:  # NaN: outside
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _seeded_inverse(P, n, p, orientation, wx, wy, tol, max_iter, scale, cx, cy):
+    """Newton for ``f(z) = w`` from seeds spread over the source polygon (module notes).
+
+    The seeds (the centroid ``c`` and ``c + a (s - c)`` for every vertex and edge
+    midpoint ``s``, ``a`` in :data:`SEED_FRACTIONS`) are ranked by their forward residual
+    (values only); Newton runs from the :data:`SEED_TRIES` best in turn until it
+    converges inside the polygon. Returns ``(zx, zy, residual, steps, inside)``: the
+    first converged solution inside, else the inside one of least residual, ``inside``
+    False if every solution left the polygon.
+    """
+    count = 1 + 2 * n * len(SEED_FRACTIONS)
+    seed_x = np.empty(count)
+    seed_y = np.empty(count)
+    residual = np.empty(count)
+    seed_x[0], seed_y[0] = cx, cy
+    q = 1
+    for j in range(n):
+        k = j + 1 if j + 1 < n else 0
+        mx = 0.5 * (P[_PX, j] + P[_PX, k])
+        my = 0.5 * (P[_PY, j] + P[_PY, k])
+        for a in SEED_FRACTIONS:
+            seed_x[q] = cx + a * (P[_PX, j] - cx)
+            seed_y[q] = cy + a * (P[_PY, j] - cy)
+            seed_x[q + 1] = cx + a * (mx - cx)
+            seed_y[q + 1] = cy + a * (my - cy)
+            q += 2
+    for q in range(count):
+        out = _three_point_core(P, n, p, seed_x[q], seed_y[q], False)
+        r = math.hypot(wx - out[0], wy - out[1])
+        residual[q] = r if math.isfinite(r) else math.inf
+    ranked = np.argsort(residual)
+    best_x = best_y = 0.0
+    best_res = math.inf
+    inside = False
+    steps = 0
+    for t in range(min(SEED_TRIES, count)):
+        out = _invert_point(P, n, p, wx, wy, seed_x[ranked[t]], seed_y[ranked[t]], tol,
+                            max_iter, scale, cx, cy, 0.0)
+        steps += out[3]
+        if _inside_source(P, n, orientation, out[0], out[1]) and out[2] < best_res:
+            best_x, best_y, best_res = out[0], out[1], out[2]
+            inside = True
+            if best_res <= tol:
+                break
+    return best_x, best_y, best_res, steps, inside
 
 
 @njit(cache=True, error_model="numpy")

@@ -69,7 +69,10 @@ pixel-centre test; in the numpy ``"fast"`` mode only cells with an uncovered cor
 centre can hold such pixels, and those cells are always refined) are filled from the
 nearest covered pixel and counted. Deformed faces with non-positive signed area
 (fold-overs) are not rendered, their indices are reported and a :class:`RuntimeWarning`
-is issued. Points where the inversion did not converge are counted.
+is issued. Points where the inversion did not converge are counted. The compiled engine
+takes a pixel's source only inside its face's source polygon (a face's formula solved
+past the face is not the warp there: :mod:`retarget._raster`); a pixel whose face has no
+preimage for it there is left to another face claiming it or filled as uncovered.
 
 Threads. ``render`` sets :func:`cv2.setNumThreads` and, for the compiled engine,
 :func:`numba.set_num_threads` (thread-local in numba) to ``threads`` for its duration (all
@@ -153,7 +156,8 @@ class RenderResult:
         inverted one by one (``"fast"``; the numpy engine's cell-centre checks not
         counted).
     not_converged : int
-        Of those, the ones that did not reach ``tol``.
+        Of those, the ones that did not reach ``tol``, or (compiled engine) found no
+        preimage inside their face (then not written by it).
     mean_iterations, max_iterations : float, int
         Newton steps per inverted point (0 for ``triangulated`` in the compiled engine:
         the affine inverse is exact).

@@ -18,7 +18,7 @@ from retarget import _raster
 from retarget.constraints import sliding_boundary
 from retarget.coordinates import barycentric_coordinates, edges_cross, signed_area
 from retarget.invert import smooth_warp
-from retarget.mesh import regular_mesh
+from retarget.mesh import locate, regular_mesh
 from retarget.pipeline import retarget
 from retarget.render import (
     COMPILED_FAMILIES,
@@ -745,3 +745,55 @@ def test_disjoint_groups_partition_the_chosen_faces(mesh):
                  & (y0 <= y1[:, None]))
         np.testing.assert_array_equal(meets, np.eye(group.sum(), dtype=bool))
     assert _disjoint_groups(targets, np.zeros_like(chosen)) == []
+
+
+def _residual_of_the_warp(mesh, deformed, shape, source_map, family):
+    """|f(z) - pixel centre| for each pixel's source ``z``, ``f`` the map of the face
+    holding ``z`` in the *source* mesh: the warp itself. (The residual of the formula a
+    face's inversion solved does not see a spurious preimage: that formula, extended
+    past its face, meets ``w`` outside it too.) A source outside the mesh by more than
+    the kernel's margin counts as infinitely far."""
+    z = source_map[..., 0].astype(float).ravel() + 1j * source_map[..., 1].ravel()
+    low = mesh.vertices.real.min() + 1j * mesh.vertices.imag.min()
+    high = mesh.vertices.real.max() + 1j * mesh.vertices.imag.max()
+    clipped = (np.clip(z.real, low.real, high.real)
+               + 1j * np.clip(z.imag, low.imag, high.imag))
+    faces = locate(mesh, clipped)
+    residual = np.full(z.shape, np.inf)
+    near = (faces >= 0) & (np.abs(clipped - z) <= _raster.INSIDE_MARGIN)
+    values = barycentric_coordinates(mesh.vertices[mesh.faces[faces[near]]], clipped[near],
+                                     family)
+    rows, cols = shape
+    w = np.arange(rows * cols) % cols + 1j * (np.arange(rows * cols) // cols)
+    images = np.einsum("pj,pj->p", values, deformed[mesh.faces[faces[near]]])
+    residual[near] = np.abs(images - w[near])
+    return residual.reshape(shape)
+
+
+@pytest.mark.parametrize(("name", "size", "aspect", "family"), [
+    ("retina", (327, 245), "9:16", "mean_value"),
+    ("text", (163, 122), "9:16", "mean_value"),
+    ("coins", (188, 106), "1:1", "mean_value"),
+    ("coins", (267, 150), "1:1", "wachspress"),
+])
+@pytest.mark.parametrize("accuracy", ["fast", "exact"])
+def test_every_pixel_samples_a_preimage_under_the_warp(name, size, aspect, family, accuracy):
+    # Strong aspect changes of small photos distort faces near folds so much that a
+    # face's formula has solutions outside the face: before the kernel checked that a
+    # pixel's source lies in its face (and seeded Newton over the face when it did not),
+    # these warps sampled 2 to 263 pixels from up to 15 px away or from outside the mesh.
+    photo = skimage.data.text() if name == "text" else getattr(skimage.data, name)()
+    photo = cv2.resize(photo, size, interpolation=cv2.INTER_AREA)
+    result = retarget(photo, aspect=aspect, crop="none", coordinates=family, threads=1)
+    half = 0.5 + 0.5j
+    mesh = dataclasses.replace(result.mesh, vertices=result.mesh.vertices - half,
+                               origin=result.mesh.origin - half)
+    shape = result.image.shape[:2]
+    rendered = render(photo, mesh, result.deformed - half, shape, family,
+                      accuracy=accuracy, threads=1)
+    residual = _residual_of_the_warp(mesh, result.deformed - half, shape,
+                                     rendered.source_map, family)
+    # Every pixel but those filled from a covered neighbour (counted) maps back onto
+    # itself: the fast path within its 0.01 px budget times the map's stretch.
+    assert np.count_nonzero(residual > 0.05) <= rendered.uncovered_pixels
+    assert residual.max() < 3.0
