@@ -145,6 +145,11 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+# Preimages inside their face (module notes): the numpy engine's constants. numba
+# compiles them in, and its disk cache watches this file only: a change to them there
+# needs this file touched.
+from retarget.invert import INSIDE_MARGIN, SEED_FRACTIONS, SEED_TRIES
+
 #: Step halvings tried before a pixel is given up.
 MAX_BACKTRACKS = 12
 #: Distance to an edge line, in polygon sizes, below which a point is moved off it.
@@ -190,16 +195,6 @@ CHORD_RESIDUAL = 30.0
 # reference-counts every array passed to a function).
 _PX, _PY, _TX, _TY, _INV_LEN = 0, 1, 2, 3, 4
 
-#: How far outside its face's source polygon (source pixels) a pixel's inverse may lie.
-#: The face's formula extended past the polygon is not the map there, so a solution
-#: outside it is a spurious preimage (module notes); within this margin it differs from
-#: the neighbouring face's map by a fraction of the margin (the maps agree on the edge).
-INSIDE_MARGIN = 0.02
-#: Fractions of the way from the centroid to each vertex and to each edge's midpoint at
-#: which a pixel whose inverse left its face (or did not converge) seeds Newton again.
-SEED_FRACTIONS = (0.3, 0.6, 0.9)
-#: Seeds of least forward residual tried, best first.
-SEED_TRIES = 4
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -59,6 +59,7 @@ __all__ = [
     "fig10_statistics",
     "inversion_statistics",
     "invert_barycentric",
+    "preimages_inside",
     "reverse_map",
     "smooth_warp",
 ]
@@ -72,6 +73,18 @@ IntArray = NDArray[np.intp]
 STALL_RATIO = 0.5
 #: Step halvings tried by the damped exact Newton before a point is given up.
 MAX_BACKTRACKS = 12
+
+#: How far outside its source polygon a rendered pixel's preimage may lie (source
+#: units): the polygon's formula extended past it is not the mesh's map there, while
+#: within the margin it differs from the neighbouring polygon's map by a fraction of
+#: the margin (the two agree on their edge). Used by :func:`preimages_inside` and by
+#: the compiled renderer (:mod:`retarget._raster`).
+INSIDE_MARGIN = 0.02
+#: Fractions of the way from the centroid to each vertex and edge midpoint at which
+#: :func:`preimages_inside` seeds Newton again.
+SEED_FRACTIONS = (0.3, 0.6, 0.9)
+#: Seeds of least forward residual tried, best first.
+SEED_TRIES = 4
 
 
 @dataclass(frozen=True)
@@ -283,6 +296,97 @@ def _newton(
         best_residual[idx] = res
         converged[idx] = res <= tol
     return InversionResult(best, iterations, converged, best_residual)
+
+
+def preimages_inside(
+    source: ComplexArray,
+    target: ComplexArray,
+    w: ComplexArray,
+    coordinates: str,
+    result: InversionResult,
+    tol: float,
+    max_iter: int,
+) -> tuple[ComplexArray, NDArray[np.bool_], NDArray[np.bool_]]:
+    """Preimages of ``w`` inside their source polygons, from a first inversion.
+
+    A polygon's formula extended past the polygon is not the mesh's map there, and on a
+    strongly distorted target Newton can converge to such a spurious preimage outside the
+    polygon, or stall. Every point of ``result`` outside its (convex) source polygon by
+    more than :data:`INSIDE_MARGIN`, or not converged, runs Newton again from seeds
+    spread over the polygon (the centroid ``c`` and ``c + a (s - c)`` for every vertex
+    and edge midpoint ``s``, ``a`` in :data:`SEED_FRACTIONS`), the :data:`SEED_TRIES` of
+    least forward residual in turn, until it converges inside.
+
+    Parameters
+    ----------
+    source, target : (P, n) complex array
+        One polygon pair per point, the source convex.
+    w : (P,) complex array
+    coordinates : str
+    result : InversionResult
+        The first inversion of ``w``.
+    tol : float
+    max_iter : int
+
+    Returns
+    -------
+    points : (P,) complex array
+        The first inversion's points where they were inside and converged; else the
+        first converged solution inside, else the inside one of least residual, else the
+        first inversion's point.
+    converged : (P,) bool array
+        ``|f(points) - w| <= tol``.
+    inside : (P,) bool array
+        ``points`` within :data:`INSIDE_MARGIN` of the source polygon.
+    """
+    points = result.points.copy()
+    converged = result.converged.copy()
+    inside = _inside_polygon(source, points)
+    retry = np.flatnonzero(~(inside & converged))
+    if retry.size == 0:
+        return points, converged, inside
+    src, tgt, target_points = source[retry], target[retry], w[retry]
+    centre = src.mean(axis=1)
+    corners = np.concatenate([src, 0.5 * (src + np.roll(src, -1, axis=1))], axis=1)
+    fractions = np.asarray(SEED_FRACTIONS)
+    seeds = np.concatenate([
+        centre[:, None],
+        (centre[:, None, None] + fractions[None, None, :] * (
+            corners - centre[:, None])[:, :, None]).reshape(retry.size, -1),
+    ], axis=1)
+    count = seeds.shape[1]
+    images = _forward(np.repeat(src, count, axis=0), np.repeat(tgt, count, axis=0),
+                      seeds.ravel(), coordinates).reshape(retry.size, count)
+    residual = np.abs(images - target_points[:, None])
+    ranked = np.argsort(np.where(np.isfinite(residual), residual, np.inf), axis=1)
+    best_residual = np.where(inside[retry], result.residuals[retry], np.inf)
+    searching = np.ones(retry.size, dtype=bool)  # not yet converged inside
+    for attempt in range(min(SEED_TRIES, count)):
+        rows = np.flatnonzero(searching)
+        if rows.size == 0:
+            break
+        start = seeds[rows, ranked[rows, attempt]]
+        again = _newton(src[rows], tgt[rows], target_points[rows], coordinates, start, tol,
+                        max_iter)
+        within = _inside_polygon(src[rows], again.points)
+        better = within & (again.residuals < best_residual[rows])
+        chosen = rows[better]
+        best_residual[chosen] = again.residuals[better]
+        points[retry[chosen]] = again.points[better]
+        converged[retry[chosen]] = again.converged[better]
+        inside[retry[chosen]] = True
+        searching[chosen[again.converged[better]]] = False
+    return points, converged, inside
+
+
+def _inside_polygon(polygons: ComplexArray, z: ComplexArray) -> NDArray[np.bool_]:
+    """Whether each ``z`` lies in its convex polygon (either orientation), or within
+    :data:`INSIDE_MARGIN` of it; NaN is outside."""
+    edges = np.roll(polygons, -1, axis=1) - polygons
+    cross = np.imag(np.conj(edges) * (z[:, None] - polygons)) / np.abs(edges)
+    orientation = np.sign(np.sum(np.imag(np.conj(polygons) * np.roll(polygons, -1, axis=1)),
+                                 axis=1))
+    return np.all(orientation[:, None] * cross >= -INSIDE_MARGIN, axis=1)
 
 
 def _keep_best(

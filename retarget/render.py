@@ -69,10 +69,12 @@ pixel-centre test; in the numpy ``"fast"`` mode only cells with an uncovered cor
 centre can hold such pixels, and those cells are always refined) are filled from the
 nearest covered pixel and counted. Deformed faces with non-positive signed area
 (fold-overs) are not rendered, their indices are reported and a :class:`RuntimeWarning`
-is issued. Points where the inversion did not converge are counted. The compiled engine
-takes a pixel's source only inside its face's source polygon (a face's formula solved
-past the face is not the warp there: :mod:`retarget._raster`); a pixel whose face has no
-preimage for it there is left to another face claiming it or filled as uncovered.
+is issued. Points where the inversion did not converge are counted. A pixel's source is
+taken only inside its face's source polygon (a face's formula solved past the face is
+not the warp there; Newton is seeded over the face again when it left it:
+:mod:`retarget._raster`, :func:`retarget.invert.preimages_inside`); a point whose face
+has no preimage for it there is left to another face claiming it, or filled (and counted)
+as uncovered.
 
 Threads. ``render`` sets :func:`cv2.setNumThreads` and, for the compiled engine,
 :func:`numba.set_num_threads` (thread-local in numba) to ``threads`` for its duration (all
@@ -94,7 +96,13 @@ from numpy.typing import ArrayLike, NDArray
 from retarget._validate import check_integer, is_integer
 from retarget.coordinates import FAMILIES, edges_cross, signed_area
 from retarget.images import check_image
-from retarget.invert import _coordinates, _newton, _strictly_convex, reverse_map
+from retarget.invert import (
+    _coordinates,
+    _newton,
+    _strictly_convex,
+    preimages_inside,
+    reverse_map,
+)
 from retarget.mesh import Mesh
 
 __all__ = [
@@ -156,8 +164,8 @@ class RenderResult:
         inverted one by one (``"fast"``; the numpy engine's cell-centre checks not
         counted).
     not_converged : int
-        Of those, the ones that did not reach ``tol``, or (compiled engine) found no
-        preimage inside their face (then not written by it).
+        Of those, the ones that did not reach ``tol`` or found no preimage inside their
+        face (then not written by it).
     mean_iterations, max_iterations : float, int
         Newton steps per inverted point (0 for ``triangulated`` in the compiled engine:
         the affine inverse is exact).
@@ -604,9 +612,14 @@ def _render(
         tgt = targets[face]
         start = reverse_map(src, tgt, w, coordinates)
         result = _newton(src, tgt, w, coordinates, start, tol, max_iter)
-        lattice[inside] = result.points
+        points, converged, within = preimages_inside(src, tgt, w, coordinates, result, tol,
+                                                     max_iter)
+        lattice[inside] = points
         iterations = result.iterations
-        not_converged = int(np.count_nonzero(~result.converged))
+        not_converged = int(np.count_nonzero(~converged | ~within))
+        # A point whose face has no preimage for it inside: as if no face held it.
+        np.put(labels, inside[~within], -1)
+        lattice[inside[~within]] = np.nan
     covered = labels >= 0
     if accuracy == "exact":
         source_map = np.empty((rows, cols, 2), dtype=np.float32)
@@ -643,15 +656,19 @@ def _render(
             w_r = (idx % cols) + 1j * (idx // cols)
             start = source_map[idx // cols, idx % cols]
             start = start[:, 0].astype(np.float64) + 1j * start[:, 1]
-            result = _newton(
-                source_vertices[faces[face_r]], targets[face_r], w_r, coordinates, start,
-                tol, max_iter,
-            )
-            source_map[idx // cols, idx % cols, 0] = result.points.real
-            source_map[idx // cols, idx % cols, 1] = result.points.imag
+            src_r, tgt_r = source_vertices[faces[face_r]], targets[face_r]
+            result = _newton(src_r, tgt_r, w_r, coordinates, start, tol, max_iter)
+            points, converged, within = preimages_inside(
+                src_r, tgt_r, w_r, coordinates, result, tol, max_iter)
+            source_map[idx // cols, idx % cols, 0] = points.real
+            source_map[idx // cols, idx % cols, 1] = points.imag
             iterations = np.concatenate([iterations, result.iterations])
             inverted += int(idx.size)
-            not_converged += int(np.count_nonzero(~result.converged))
+            not_converged += int(np.count_nonzero(~converged | ~within))
+            # A pixel whose face has no preimage for it inside is filled as uncovered.
+            lost = np.flatnonzero(hit)[~within]
+            hit[lost] = False
+            uncovered += int(lost.size)
         if uncovered:
             source_map = np.ascontiguousarray(source_map)
             mask = np.ones((rows, cols), dtype=bool)

@@ -770,18 +770,22 @@ def _residual_of_the_warp(mesh, deformed, shape, source_map, family):
     return residual.reshape(shape)
 
 
-@pytest.mark.parametrize(("name", "size", "aspect", "family"), [
-    ("retina", (327, 245), "9:16", "mean_value"),
-    ("text", (163, 122), "9:16", "mean_value"),
-    ("coins", (188, 106), "1:1", "mean_value"),
-    ("coins", (267, 150), "1:1", "wachspress"),
+@pytest.mark.parametrize(("name", "size", "aspect", "family", "accuracy"), [
+    *((*case, accuracy) for case in [
+        ("retina", (327, 245), "9:16", "mean_value"),
+        ("text", (163, 122), "9:16", "mean_value"),
+        ("coins", (188, 106), "1:1", "mean_value"),
+        ("coins", (267, 150), "1:1", "wachspress"),
+    ] for accuracy in ("fast", "exact")),
+    # The numpy engine's exact mode (its fast mode interpolates a lattice bilinearly).
+    ("coins", (150, 84), "1:1", "mls", "exact"),
+    ("coins", (100, 100), "16:9", "mls", "exact"),
 ])
-@pytest.mark.parametrize("accuracy", ["fast", "exact"])
 def test_every_pixel_samples_a_preimage_under_the_warp(name, size, aspect, family, accuracy):
     # Strong aspect changes of small photos distort faces near folds so much that a
-    # face's formula has solutions outside the face: before the kernel checked that a
+    # face's formula has solutions outside the face: before the renderer checked that a
     # pixel's source lies in its face (and seeded Newton over the face when it did not),
-    # these warps sampled 2 to 263 pixels from up to 15 px away or from outside the mesh.
+    # these warps sampled 2 to 263 pixels from up to 23 px away or from outside the mesh.
     photo = skimage.data.text() if name == "text" else getattr(skimage.data, name)()
     photo = cv2.resize(photo, size, interpolation=cv2.INTER_AREA)
     result = retarget(photo, aspect=aspect, crop="none", coordinates=family, threads=1)
@@ -793,7 +797,9 @@ def test_every_pixel_samples_a_preimage_under_the_warp(name, size, aspect, famil
                       accuracy=accuracy, threads=1)
     residual = _residual_of_the_warp(mesh, result.deformed - half, shape,
                                      rendered.source_map, family)
-    # Every pixel but those filled from a covered neighbour (counted) maps back onto
-    # itself: the fast path within its 0.01 px budget times the map's stretch.
-    assert np.count_nonzero(residual > 0.05) <= rendered.uncovered_pixels
+    # Every pixel maps back onto itself (the fast path within its 0.01 px budget times
+    # the map's stretch) but those filled from a covered neighbour and those reported as
+    # not converged (the best iterate inside the face), all of them near their pixel.
+    off = np.count_nonzero(residual > 0.05)
+    assert off <= rendered.uncovered_pixels + rendered.not_converged
     assert residual.max() < 3.0
