@@ -53,10 +53,17 @@ the chord (triangles, bilinear squares, a chord along an edge) or symmetry makes
 point's row the mean of others (the midpoint of a square's chord under mean value
 coordinates), the rows of the chord's points are tested (smallest singular value) and
 the chord loses intervals until they are independent; for triangles the crossings alone
-then hold the whole border exactly. A break point within :data:`BORDER_SNAP` edge
-lengths of a vertex is snapped to that vertex, which then gets a plain coordinate
-constraint (its stretched position); for a square mesh that fits the rectangle exactly
-this gives back :func:`sliding_boundary`.
+then hold the whole border exactly. So they do for ``triangulated`` coordinates, whose map
+is linear on each triangle of a face's fan: the crossings with the fan's diagonals are
+break points too. (Before, a chord across several fan triangles kept up to 4 points
+whose rows passed the chord's test, but not together with the next chords': on 200 x
+372 px all 131 rows of the vertical sides had rank 113, and 326 of 1,927 retargets of
+small images, 8 to 300 px across, reported a singular system.) Of the crossings, those
+that close a cycle of segments are left out (:func:`_spanning_crossings`): they are
+implied. A break point within :data:`BORDER_SNAP` edge lengths of a vertex is snapped
+to that vertex, which then gets a plain coordinate constraint (its stretched position);
+for a square mesh that fits the rectangle exactly this gives back
+:func:`sliding_boundary`.
 
 Energy. The stretch ``(x, y) -> (x W'/W, y H'/H)`` meets every border constraint, so the
 border-sliding energy is at most the stretch's. It is *not* ordered against
@@ -73,6 +80,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 from numpy.typing import ArrayLike, NDArray
 
 from retarget.coordinates import FAMILIES, barycentric_coordinates, regular_polygon
@@ -389,6 +397,14 @@ def sliding_border(
         (weights.ravel(), (rows, mesh.faces[face].ravel())), shape=(source.size, count)
     )
     operator.eliminate_zeros()
+    if coordinates == "triangulated":
+        # A crossing's row is exactly 0 on its triangle's third vertex: round-off there
+        # (1e-15) would hide the segment it lies on.
+        operator.data[np.abs(operator.data) < _ROUND_OFF] = 0.0
+        operator.eliminate_zeros()
+        kept = _spanning_crossings(operator, axes[inner], count)
+        operator, source = operator[kept], source[kept]
+        inner = np.flatnonzero(inner)[kept]
     empty = sp.csr_matrix((0, count), dtype=np.complex128)
     nothing = np.zeros(0, np.complex128)
     return _make(
@@ -463,6 +479,10 @@ def _border_samples(
     """
     width, height, edge = mesh.width, mesh.height, mesh.edge
     pairs = edges(mesh)
+    if coordinates == "triangulated":
+        # The fan's diagonals are kinks of the map as the edges are: break points there,
+        # and the map is linear on each chord between them.
+        pairs = np.concatenate([pairs, _fan_diagonals(mesh)])
     ends = mesh.vertices[pairs]  # (E, 2)
     snap = BORDER_SNAP * edge
     points, axes, vertex_of = [], [], []
@@ -513,6 +533,60 @@ def _border_samples(
     return np.concatenate(points), np.concatenate(axes), np.concatenate(vertex_of)
 
 
+def _spanning_crossings(operator: sp.csr_matrix, axes: NDArray[np.intp], count: int
+                        ) -> NDArray[np.bool_]:
+    """The rows to keep of a piecewise linear map's border rows: all but the crossings
+    that close a cycle.
+
+    A crossing of a side with a segment (an edge or a fan diagonal) has a row on the
+    segment's two vertices. Every row of a side annihilates the vector of its vertices'
+    offsets from the side's line (linear precision), so on a connected graph of such
+    segments the rows of a spanning tree span all of them: the others are implied and
+    would make the constrained system singular (thin fan triangles around a vertex near
+    the side close cycles). Per axis (the two sides of an axis share no vertices, or
+    their graphs join harmlessly: a spanning forest of both). Rows on more than two
+    vertices (the corners) are kept unless their vertices are in one tree.
+    """
+    kept = np.ones(operator.shape[0], dtype=bool)
+    per_row = np.diff(operator.indptr)
+    for axis in (0, 1):
+        link = np.flatnonzero((per_row == 2) & (axes == axis))
+        if link.size == 0:
+            continue
+        ends = operator.indices[operator.indptr[link][:, None] + np.arange(2)]
+        # Weights 1, 2, ...: the tree keeps the first crossing of each cycle's segments.
+        graph = sp.coo_matrix((np.arange(1, link.size + 1, dtype=np.float64),
+                               (ends[:, 0], ends[:, 1])), shape=(count, count)).tocsr()
+        tree = csgraph.minimum_spanning_tree(graph + graph.T).tocoo()
+        pairs = set(zip(np.minimum(tree.row, tree.col).tolist(),
+                        np.maximum(tree.row, tree.col).tolist(), strict=True))
+        lo, hi = ends.min(axis=1), ends.max(axis=1)
+        in_tree = np.array([(a, b) in pairs for a, b in zip(lo.tolist(), hi.tolist(),
+                                                              strict=True)])
+        # One crossing per tree segment (a segment crossed twice: one of its rows).
+        first = np.zeros(link.size, dtype=bool)
+        _, index = np.unique(lo[in_tree] * count + hi[in_tree], return_index=True)
+        first[np.flatnonzero(in_tree)[index]] = True
+        kept[link[~first]] = False
+        # A corner's row within one tree is implied too: the tree's rows span every row
+        # on its vertices that annihilates their offsets.
+        _, label = csgraph.connected_components(tree, directed=False)
+        for row in np.flatnonzero((per_row > 2) & (axes == axis)):  # the corners
+            support = operator.indices[operator.indptr[row]:operator.indptr[row + 1]]
+            if np.unique(label[support]).size == 1 and np.isin(support, ends).all():
+                kept[row] = False
+    return kept
+
+
+def _fan_diagonals(mesh: Mesh) -> NDArray[np.intp]:
+    """The diagonals ``(v_0, v_k)``, ``2 <= k <= n - 2``, of every face's fan
+    triangulation from its vertex 0 (that of the ``triangulated`` coordinates)."""
+    faces = np.asarray(mesh.faces, dtype=np.intp)
+    apex = np.repeat(faces[:, 0], max(faces.shape[1] - 3, 0))
+    other = faces[:, 2:-1].ravel()
+    return np.stack([apex, other], axis=1)
+
+
 def _independent_parts(
     mesh: Mesh,
     start: NDArray[np.float64],
@@ -556,6 +630,8 @@ def _independent_parts(
 
 #: Smallest singular value, relative to the largest, of the rows of one chord's points.
 _RANK_TOLERANCE = 1e-4
+#: Barycentric weights below this are round-off (``triangulated`` rows on a segment).
+_ROUND_OFF = 1e-12
 
 
 def _make(

@@ -9,6 +9,7 @@ from retarget._lru import LockedLRU
 from retarget.constraints import (
     BORDER_INTERVALS_PER_CHORD,
     combine_constraints,
+    point_constraints,
     sliding_border,
     sliding_boundary,
     vertex_constraints,
@@ -16,6 +17,7 @@ from retarget.constraints import (
 from retarget.energy import conformal_energy_matrix, energy
 from retarget.experiments import sample_vertex_field
 from retarget.mesh import locate, regular_mesh
+from retarget.pipeline import default_cell
 from retarget.solve import ConformalSolver
 
 WIDTH, HEIGHT = 130.0, 90.0
@@ -118,6 +120,38 @@ def test_linear_cells_are_exact_along_the_whole_border():
     mesh = regular_mesh("triangle", WIDTH, HEIGHT, 9.0)
     _, deformed, _ = solve(mesh, sliding_border(mesh, *TARGET))
     assert border_deviation(mesh, deformed, *TARGET) < 1e-9
+
+
+@pytest.mark.parametrize("kind", ["hexagon", "square"])
+def test_fan_triangulated_cells_are_exact_along_the_whole_border(kind):
+    # Triangulated coordinates are affine on each triangle of a face's fan: with the
+    # crossings of the fan's diagonals the border is exact too (it bowed by up to 0.8 px
+    # on photos before), once the crossings that close cycles are left out.
+    mesh = regular_mesh(kind, WIDTH, HEIGHT, 9.0)
+    border = sliding_border(mesh, *TARGET, coordinates="triangulated")
+    _, deformed, _ = solve(mesh, border, "triangulated")
+    left, right, top, bottom = (
+        point_constraints(mesh, side, side, "triangulated").operator @ deformed
+        for side in border_points(mesh))
+    assert np.abs(np.concatenate([left.real, right.real - TARGET[0], top.imag,
+                                  bottom.imag - TARGET[1]])).max() < 1e-9
+
+
+@pytest.mark.parametrize(("width", "height"), [(372, 200), (333, 100), (36, 8)])
+def test_fan_triangulated_border_rows_are_independent(width, height):
+    # Thin fan triangles around a vertex just inside a side are all crossed by it, and
+    # their crossings close cycles: these sizes had up to 18 dependent rows per axis (all
+    # of them at every aspect: "the constrained system is singular").
+    mesh = regular_mesh("hexagon", float(width), float(height), default_cell(width, height))
+    border = sliding_border(mesh, 0.8 * width, float(height), "triangulated")
+    for axis in (0, 1):
+        vertices = border.coordinate_vertices[border.coordinate_axes == axis]
+        unit = np.zeros((vertices.size, mesh.vertices.size))
+        unit[np.arange(vertices.size), vertices] = 1.0
+        rows = np.vstack([border.row_operator[border.row_axes == axis].toarray(), unit])
+        assert np.linalg.matrix_rank(rows) == rows.shape[0]
+    matrix = conformal_energy_matrix(mesh, "triangulated")
+    ConformalSolver(matrix, border).solve()  # not singular
 
 
 def test_square_mesh_fitting_exactly_reduces_to_vertex_sliding():
