@@ -145,9 +145,9 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-# Preimages inside their face (module notes): the numpy engine's constants. numba
-# compiles them in, and its disk cache watches this file only: a change to them there
-# needs this file touched.
+# Preimages inside their face (module notes), with the numpy engine's constants, which
+# retarget.invert defines. numba compiles them in and its disk cache watches this file
+# only: a change to them there needs this file touched.
 from retarget.invert import INSIDE_MARGIN, SEED_FRACTIONS, SEED_TRIES
 
 #: Step halvings tried before a pixel is given up.
@@ -194,7 +194,6 @@ CHORD_RESIDUAL = 30.0
 # Rows of the packed per-face array ``P`` (one array argument keeps calls cheap: numba
 # reference-counts every array passed to a function).
 _PX, _PY, _TX, _TY, _INV_LEN = 0, 1, 2, 3, 4
-
 
 
 @njit(cache=True, error_model="numpy", inline="always")

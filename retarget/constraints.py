@@ -558,14 +558,13 @@ def _spanning_crossings(operator: sp.csr_matrix, axes: NDArray[np.intp], count: 
         graph = sp.coo_matrix((np.arange(1, link.size + 1, dtype=np.float64),
                                (ends[:, 0], ends[:, 1])), shape=(count, count)).tocsr()
         tree = csgraph.minimum_spanning_tree(graph + graph.T).tocoo()
-        pairs = set(zip(np.minimum(tree.row, tree.col).tolist(),
-                        np.maximum(tree.row, tree.col).tolist(), strict=True))
-        lo, hi = ends.min(axis=1), ends.max(axis=1)
-        in_tree = np.array([(a, b) in pairs for a, b in zip(lo.tolist(), hi.tolist(),
-                                                              strict=True)])
+        tree_keys = (np.minimum(tree.row, tree.col).astype(np.int64) * count
+                     + np.maximum(tree.row, tree.col))
+        keys = ends.min(axis=1).astype(np.int64) * count + ends.max(axis=1)
+        in_tree = np.isin(keys, tree_keys)
         # One crossing per tree segment (a segment crossed twice: one of its rows).
         first = np.zeros(link.size, dtype=bool)
-        _, index = np.unique(lo[in_tree] * count + hi[in_tree], return_index=True)
+        _, index = np.unique(keys[in_tree], return_index=True)
         first[np.flatnonzero(in_tree)[index]] = True
         kept[link[~first]] = False
         # A corner's row within one tree is implied too: the tree's rows span every row

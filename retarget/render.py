@@ -44,20 +44,19 @@ lattice of points by enumerating the lattice points in each face's bounding box
 ``"fast"`` (default)
     Locate and invert on a lattice every ``lattice_step`` output pixels, padded by one
     lattice point beyond the output (the last pixel strictly inside the last cell), and
-    upsample the lattice map bilinearly with
-    :func:`cv2.resize` (exact arithmetic for an integer factor, unlike the 1/32-pixel
-    fixed point of :func:`cv2.warpAffine`). Lattice points outside every face (the
-    padding ring, holes) are extrapolated linearly from the nearest inverted lattice
-    point with the exact Jacobian of the inverse there. The inverse is smooth inside a
-    face but has a kink across every deformed edge (the barycentric maps of neighbouring
-    faces have different derivatives there; even a uniform squeeze gives kinks of a few
-    hundredths, a retarget solve more), which bilinear interpolation smears, and on a face
-    distorted near a fold it is far from bilinear inside the face too. So every lattice
-    cell is checked: the exact inverse at its centre (started from the bilinear value)
-    is compared with the bilinear value, and where they differ by more than
-    :data:`REFINE_TOLERANCE`, where a corner or the centre is uncovered, or where the
-    check did not converge, every pixel of the cell is located (pixel-centre test) and
-    inverted exactly, started from the bilinear value.
+    upsample the lattice map bilinearly with :func:`cv2.resize` (exact arithmetic for an
+    integer factor, unlike the 1/32-pixel fixed point of :func:`cv2.warpAffine`). Lattice
+    points outside every face (the padding ring, holes) are extrapolated linearly from the
+    nearest inverted lattice point with the exact Jacobian of the inverse there. The inverse
+    is smooth inside a face but has a kink across every deformed edge (the barycentric maps
+    of neighbouring faces have different derivatives there; even a uniform squeeze gives
+    kinks of a few hundredths, a retarget solve more), which bilinear interpolation smears,
+    and on a face distorted near a fold it is far from bilinear inside the face too. So
+    every lattice cell is checked: the exact inverse at its centre (started from the
+    bilinear value) is compared with the bilinear value, and where they differ by more than
+    :data:`REFINE_TOLERANCE`, where a corner or the centre is uncovered, or where the check
+    did not converge, every pixel of the cell is located (pixel-centre test) and inverted
+    exactly, started from the bilinear value.
 
 The pixel-centre test is the same in both engines (bit for bit): a crossing-number test
 in which every edge's crossing is computed from its endpoints in a canonical order (lower
