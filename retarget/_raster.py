@@ -840,13 +840,13 @@ def _render_face(sx, sy, tx, ty, family, tol, max_iter, source_map, covered, sta
                     # A pixel without a preimage inside is left to the other faces
                     # claiming it (a fold) or to the nearest covered pixel.
                     history = 0
+                    outside = not _inside_source(P, n, orientation, zx, zy)
                     szx, szy, sres, ssteps, inside = _seeded_inverse(
                         P, n, p, orientation, wx, wy, tol, max_iter, s_scale, scx, scy)
                     steps += ssteps
-                    if inside and (sres < res or not _inside_source(
-                            P, n, orientation, zx, zy)):
+                    if inside and (outside or sres < res):
                         zx, zy, res = szx, szy, sres
-                    elif not _inside_source(P, n, orientation, zx, zy):
+                    elif outside:
                         count += 1
                         iter_sum += steps
                         iter_max = max(iter_max, steps)

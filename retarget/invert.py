@@ -51,6 +51,7 @@ from retarget.coordinates import (
     THREE_POINT_EXPONENT,
     barycentric_coordinates,
     regular_polygon,
+    signed_area,
 )
 
 __all__ = [
@@ -347,12 +348,13 @@ def preimages_inside(
         return points, converged, inside
     src, tgt, target_points = source[retry], target[retry], w[retry]
     centre = src.mean(axis=1)
-    corners = np.concatenate([src, 0.5 * (src + np.roll(src, -1, axis=1))], axis=1)
+    # Vertices and edge midpoints: the seeds lie on the spokes to them.
+    spokes = np.concatenate([src, 0.5 * (src + np.roll(src, -1, axis=1))], axis=1)
     fractions = np.asarray(SEED_FRACTIONS)
     seeds = np.concatenate([
         centre[:, None],
         (centre[:, None, None] + fractions[None, None, :] * (
-            corners - centre[:, None])[:, :, None]).reshape(retry.size, -1),
+            spokes - centre[:, None])[:, :, None]).reshape(retry.size, -1),
     ], axis=1)
     count = seeds.shape[1]
     images = _forward(np.repeat(src, count, axis=0), np.repeat(tgt, count, axis=0),
@@ -384,8 +386,7 @@ def _inside_polygon(polygons: ComplexArray, z: ComplexArray) -> NDArray[np.bool_
     :data:`INSIDE_MARGIN` of it; NaN is outside."""
     edges = np.roll(polygons, -1, axis=1) - polygons
     cross = np.imag(np.conj(edges) * (z[:, None] - polygons)) / np.abs(edges)
-    orientation = np.sign(np.sum(np.imag(np.conj(polygons) * np.roll(polygons, -1, axis=1)),
-                                 axis=1))
+    orientation = np.sign(signed_area(polygons))
     return np.all(orientation[:, None] * cross >= -INSIDE_MARGIN, axis=1)
 
 
