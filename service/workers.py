@@ -184,18 +184,7 @@ class WorkerPool:
         if idle is not None:  # wake the jobs waiting for a worker: they fail (WorkerLost)
             self._call_in_loop(lambda: [idle.put_nowait(_SHUT_DOWN)
                                         for _ in range(self.capacity)])
-        processes = []
-        for worker in workers:
-            processes += list((getattr(worker, "_processes", None) or {}).values())
-            worker.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            if process.is_alive():
-                process.terminate()
-        for process in processes:
-            process.join(timeout=2)
-            if process.is_alive():  # pragma: no cover - a worker ignoring SIGTERM
-                process.kill()
-                process.join(timeout=1)
+        _stop_executors(workers)
 
     def _new_executor(self, index: int) -> Executor:
         if self.kind == "process":
@@ -337,6 +326,32 @@ class WorkerPool:
                     raise WorkerLost(f"a worker stopped during the job: {exc}") from exc
                 runs_left -= 1
                 logger.warning("worker %d died during a job; running it again", index)
+
+
+def _stop_executors(workers: list[Executor]) -> None:
+    """Shut the executors down, terminate their processes (kill those left after 2 s) and
+    wait for the process executors' manager threads to end."""
+    processes = [process for worker in workers
+                 for process in (getattr(worker, "_processes", None) or {}).values()]
+    # shutdown(wait=False) forgets a process executor's manager thread without joining
+    # it, and that thread holds the executor's queues until it ends. Their named
+    # semaphores must be freed before the server ends: uvicorn ends it by the SIGTERM it
+    # re-raises, which runs no finalizers, and the resource tracker then warned of 5-10
+    # "leaked semaphore objects" at every stop after jobs had run.
+    managers = [thread for worker in workers
+                if (thread := getattr(worker, "_executor_manager_thread", None)) is not None]
+    for worker in workers:
+        worker.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=2)
+        if process.is_alive():  # pragma: no cover - a worker ignoring SIGTERM
+            process.kill()
+            process.join(timeout=1)
+    for thread in managers:  # it ends once it sees the processes gone
+        thread.join(timeout=5)
 
 
 def _process_exited(worker: Executor) -> bool:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import select
 import socket
 import threading
@@ -288,5 +289,37 @@ def test_worker_processes_end_with_the_server(server_logs: Path, how: str) -> No
         while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not any(_alive(pid) for pid in workers), workers
+    finally:
+        stop_server(server)
+
+
+def _group_alive(group: int) -> bool:
+    try:
+        os.killpg(group, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_graceful_shutdown_frees_the_pools_semaphores(server_logs: Path,
+                                                      astronaut: np.ndarray) -> None:
+    # After jobs had run, a SIGTERM left an executor's queues (named semaphores) alive
+    # when uvicorn re-raised the signal, and the resource tracker warned of 5-10 leaked
+    # semaphores (or of unlinked ones) in the log: a race, in 3 of 4 runs of this test.
+    from conftest import start_server, stop_server
+
+    server = start_server(server_logs, "semaphores", {"RETARGET_WORKERS": "2"})
+    try:
+        image = encode_image(astronaut[::4, ::4], "png")
+        for _ in range(3):
+            assert post(server, image).status_code == 200
+        server.process.terminate()
+        server.process.wait(timeout=20)
+        # The resource tracker (same process group) reports when its parent has gone.
+        deadline = time.monotonic() + 10
+        while _group_alive(server.process.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        log = server.log.read_text()
+        assert "resource_tracker" not in log, log
     finally:
         stop_server(server)
