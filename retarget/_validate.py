@@ -2,17 +2,36 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 from typing import Literal, overload
 
 import numpy as np
 
-__all__ = ["LINE_MODES", "check_integer", "check_lines_mode", "is_integer"]
+__all__ = ["DEFAULT_UPRIGHT", "LINE_MODES", "MAX_UPRIGHT", "check_integer",
+           "check_lines_mode", "check_upright", "is_integer"]
 
 #: Values of the ``lines`` switch (:mod:`retarget.lines`, which re-exports it and its
 #: check: they live here so that the CLI's parent process checks ``--lines`` without
 #: importing scipy).
 LINE_MODES = ("auto", "none")
+#: ``upright`` of :func:`retarget.retarget` by default: the weight of the turning term
+#: (:func:`retarget.pipeline.upright_term`) over each face's weight above the floor.
+#: Against 0 (the conformal energy alone), on the generated scenes of ``bench/lines.py``
+#: (640 px, the warp alone) it took the turn of important faces from 5.4 to 0.5 degrees
+#: (95th percentile, the median scene) and the objects changed by more than 3% in
+#: proportion from 30 of 96 to 8 (45 of 152 to 28 on 108 scenes nothing was tuned on);
+#: on ``bench/objects.py`` the worst object from 1.112 to 1.051 in proportion (with its
+#: own mask 1.199 to 1.043). 0.5 did as well on the generated scenes but left photos
+#: turned (4:3 -> 9:16 at 320 px: rocket 8.1 degrees, against 11.6 at 0 and 5.7 here).
+#: The price is some of the conformality of what it holds upright: the face of
+#: ``data.astronaut`` at 16:9 has a median distortion of 1.065 (1.019 at 0) and turns
+#: 3.6 degrees, not 10.5.
+DEFAULT_UPRIGHT = 2.0
+#: Largest ``upright`` accepted. Both live here, with :func:`check_upright`, so that the
+#: CLI's parent process checks ``--upright`` without importing scipy;
+#: :mod:`retarget.pipeline` re-exports them.
+MAX_UPRIGHT = 1e4
 
 
 def is_integer(value: object, *, minimum: int = 1, maximum: int | None = None) -> bool:
@@ -94,3 +113,18 @@ def check_lines_mode(lines: str) -> str:
     if not isinstance(lines, str) or lines not in LINE_MODES:
         raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
     return lines
+
+
+def check_upright(upright: float) -> float:
+    """Validate ``upright`` of :func:`retarget.retarget`; returns it as a float.
+
+    Raises
+    ------
+    ValueError
+        Naming ``upright``, unless it is a finite number in ``[0, MAX_UPRIGHT]``.
+    """
+    if isinstance(upright, bool | np.bool_) or not isinstance(upright, numbers.Real) or not (
+            math.isfinite(upright) and 0 <= upright <= MAX_UPRIGHT):
+        raise ValueError(
+            f"upright must be a finite number in [0, {MAX_UPRIGHT:g}], got {upright!r}")
+    return float(upright)

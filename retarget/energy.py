@@ -24,11 +24,18 @@ pipeline's fold-over rounds assemble it for new weights of one mesh several time
 image, so the pattern and that map are kept per mesh (:data:`ASSEMBLY_CACHE_SIZE`), and
 an assembly is one sparse product: at 1 MP 0.4 of the time of the COO conversion with
 its sort and duplicate sums.
+
+The conformal energy is blind to a turn: every similarity costs nothing, so an important
+region squeezed unevenly turns as a whole. :func:`rotation_energy_matrix` is the energy
+of the faces' turns (the antisymmetric part of each face's least-squares affine map),
+which the pipeline adds with the importance's weights (``upright``); it is real linear in
+the vertices, so it comes as a real form on ``[Re w; Im w]``, assembled the same way.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 
 import numpy as np
 import scipy.sparse as sp
@@ -38,7 +45,8 @@ from retarget._lru import LockedLRU
 from retarget.element import conformal_matrix
 from retarget.mesh import Mesh
 
-__all__ = ["conformal_energy_matrix", "energy", "face_distortion", "face_energies"]
+__all__ = ["conformal_energy_matrix", "energy", "face_distortion", "face_energies",
+           "face_rotations", "rotation_energy_matrix"]
 
 #: Assembly plans (pattern and weight map of one mesh and family) kept for reuse: a batch
 #: or a service sees one mesh per image size.
@@ -133,6 +141,73 @@ def face_energies(
     return face_weights * local.real
 
 
+def rotation_energy_matrix(mesh: Mesh, weights: ArrayLike) -> sp.csr_matrix:
+    """The turning energy of the faces, ``sum_e weight_e A_e (Im a_e)^2``, as a real form.
+
+    ``a_e`` is the conformal coefficient of face ``e``'s least-squares affine map
+    ``f(z) = a z + b conj(z) + c`` (:func:`face_distortion`'s fit): a similarity
+    ``a z + c`` turns the face by ``arg a``, and ``Im a = (v_x - u_y) / 2`` is the
+    antisymmetric part of the map's Jacobian, linear in the deformed vertices. The
+    conformal energy is blind to it (every similarity costs nothing), so an important
+    region squeezed unevenly on its two sides turns as a whole: at 4:3 -> 9:16 the
+    important faces of photos turned by 8-13 degrees (95th percentile), and a rocket or a
+    face leaned visibly. This term costs turning alone: translations, uniform scalings
+    and the plain stretch ``diag(sx, sy)`` have ``Im a = 0``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    weights : (F,) float array
+        Non-negative weight of each face (0: free to turn).
+
+    Returns
+    -------
+    matrix : (2V, 2V) float scipy.sparse.csr_matrix
+        Symmetric positive semi-definite on ``x = [Re w; Im w]``: ``x^T matrix x`` is the
+        energy of the map sending vertex ``j`` to ``w[j]``. Its stored pattern is every
+        pair of vertices of a face, in the four blocks, whatever the weights (explicit
+        zeros kept), so the solves of one mesh share it.
+
+    Raises
+    ------
+    ValueError
+        If ``mesh`` is not a Mesh or ``weights`` not a finite non-negative (F,) array.
+    """
+    _check_mesh(mesh)
+    count = mesh.faces.shape[0]
+    try:
+        values = np.asarray(weights, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"weights must be a real (F,) array: {error}") from None
+    if values.shape != (count,):
+        raise ValueError(f"weights must have shape ({count},), one per face, got {values.shape}")
+    if not np.all(np.isfinite(values)) or np.any(values < 0):
+        raise ValueError("weights must be finite and >= 0")
+    return _rotation_plan(mesh).matrix(values)
+
+
+def face_rotations(mesh: Mesh, deformed: ArrayLike) -> NDArray[np.float64]:
+    """The angle by which each deformed face turned: ``arg a`` of its least-squares affine
+    map's conformal coefficient (:func:`rotation_energy_matrix`), radians in ``(-pi, pi]``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    deformed : (V,) complex array
+
+    Returns
+    -------
+    angles : (F,) float array
+        Counter-clockwise in the image's axes (x right, y down: a positive angle turns
+        clockwise on screen).
+    """
+    _check_mesh(mesh)
+    w = _deformed(mesh, deformed)
+    coefficient = np.einsum("fj,fj->f", _conformal_coefficients(mesh.vertices[mesh.faces]),
+                            w[mesh.faces])
+    return np.angle(coefficient)
+
+
 # ---------------------------------------------------------------------------- internals
 
 
@@ -156,40 +231,51 @@ def _face_weights(mesh: Mesh, weights: ArrayLike | None) -> NDArray[np.float64]:
     return values
 
 
-class _AssemblyPlan:
-    """The CSR pattern of a mesh's conformal matrix and the linear map from face weights
-    to its stored entries, ``data = weight_map @ weights``.
+class _LinearPlan:
+    """The CSR pattern of a square matrix that is a sum of per-face terms, and the linear
+    map from face weights to its stored entries, ``data = weight_map @ weights``.
 
-    Read-only once made (shared between threads): :meth:`matrix` hands out copies.
+    ``rows``, ``cols`` and ``values`` list every face's entries, face by face, ``per_face``
+    of them each. Read-only once made (shared between threads): :meth:`matrix` hands out
+    copies.
     """
 
-    def __init__(self, faces: NDArray[np.intp], count: int, element: NDArray[np.complex128]):
-        face_count, n = faces.shape
-        rows, cols = _element_entry_coordinates(faces)
-        # Canonical CSR order is the order of the keys row * V + col; the slot of every
+    def __init__(self, rows: NDArray[np.intp], cols: NDArray[np.intp], values: NDArray,
+                 size: int, per_face: int):
+        face_count = rows.size // per_face
+        # Canonical CSR order is the order of the keys row * size + col; the slot of every
         # COO entry is its key's rank, so the duplicates of a slot are summed by the map.
-        keys, slot = np.unique(rows.astype(np.int64) * count + cols, return_inverse=True)
-        index_dtype = np.int32 if max(count, keys.size) < 2**31 else np.int64
-        self.shape = (count, count)
-        self.indices = (keys % count).astype(index_dtype)
-        self.indptr = np.searchsorted(keys // count, np.arange(count + 1)).astype(index_dtype)
-        face_of_entry = np.repeat(np.arange(face_count), n * n)
-        self.weight_map = sp.csr_matrix(
-            (np.tile(element.ravel(), face_count), (slot.ravel(), face_of_entry)),
-            shape=(keys.size, face_count),
-        )
+        keys, slot = np.unique(rows.astype(np.int64) * size + cols, return_inverse=True)
+        index_dtype = np.int32 if max(size, keys.size) < 2**31 else np.int64
+        self.shape = (size, size)
+        self.indices = (keys % size).astype(index_dtype)
+        self.indptr = np.searchsorted(keys // size, np.arange(size + 1)).astype(index_dtype)
+        face_of_entry = np.repeat(np.arange(face_count), per_face)
+        self.weight_map = sp.csr_matrix((values, (slot.ravel(), face_of_entry)),
+                                        shape=(keys.size, face_count))
         for array in (self.indices, self.indptr, self.weight_map.data,
                       self.weight_map.indices, self.weight_map.indptr):
             array.flags.writeable = False
 
     def matrix(self, face_weights: NDArray[np.float64]) -> sp.csr_matrix:
-        """The assembled matrix for these weights, owning all its arrays."""
+        """The assembled matrix for these weights, owning all its arrays (explicit zeros
+        kept: the pattern never depends on the weights)."""
         matrix = sp.csr_matrix(
             (self.weight_map @ face_weights, self.indices.copy(), self.indptr.copy()),
             shape=self.shape,
         )
         matrix.has_canonical_format = True  # sorted, no duplicates, by construction
         return matrix
+
+
+class _AssemblyPlan(_LinearPlan):
+    """The plan of a mesh's conformal matrix: every face adds its weight times the same
+    element entries."""
+
+    def __init__(self, faces: NDArray[np.intp], count: int, element: NDArray[np.complex128]):
+        face_count, n = faces.shape
+        rows, cols = _element_entry_coordinates(faces)
+        super().__init__(rows, cols, np.tile(element.ravel(), face_count), count, n * n)
 
 
 def _element_entry_coordinates(
@@ -218,6 +304,59 @@ def _assembly_plan(mesh: Mesh, coordinates: str) -> _AssemblyPlan:
     if plan is None:
         plan = _AssemblyPlan(faces, count, conformal_matrix(mesh.sides, coordinates))
         _PLANS.put(key, plan)
+    return plan
+
+
+def _conformal_coefficients(corners: NDArray[np.complex128]) -> NDArray[np.complex128]:
+    """``alpha`` (F, n): ``a = sum_j alpha_j w_j`` is the conformal coefficient of the
+    least-squares fit ``a z + b conj(z) + c`` of the images ``w`` of the corners ``z``.
+
+    The normal equations over centred corners (:func:`face_distortion`) give
+    ``a = (|z|^2 sum conj(z) w - conj(sum z^2) sum z w) / det``; the centring of ``w``
+    drops out, the centred corners summing to zero.
+    """
+    z = corners - corners.mean(axis=1, keepdims=True)
+    zz = np.sum(np.abs(z) ** 2, axis=1, keepdims=True)
+    z2 = np.sum(z * z, axis=1, keepdims=True)
+    det = zz**2 - np.abs(z2) ** 2
+    return (zz * np.conj(z) - np.conj(z2) * z) / det
+
+
+class _RotationPlan(_LinearPlan):
+    """The plan of a mesh's :func:`rotation_energy_matrix`: every face adds its weight
+    times the outer product of its turn's row (each face its own: the rows depend on the
+    face's corners)."""
+
+    def __init__(self, mesh: Mesh):
+        faces = np.ascontiguousarray(mesh.faces)
+        n = faces.shape[1]
+        count = int(mesh.vertices.shape[0])
+        corners = mesh.vertices[faces]
+        alpha = _conformal_coefficients(corners)
+        # Im a = sum_j Im(alpha_j) Re(w_j) + Re(alpha_j) Im(w_j): one row per face over
+        # the face's unknowns [Re w; Im w], scaled by the root of the face's area.
+        row = np.concatenate([alpha.imag, alpha.real], axis=1) * math.sqrt(mesh.face_area)
+        unknowns = np.concatenate([faces, faces + count], axis=1)  # (F, 2n)
+        local = row[:, :, None] * row[:, None, :]  # (F, 2n, 2n) outer products
+        rows = np.repeat(unknowns, 2 * n, axis=1).ravel()
+        cols = np.tile(unknowns, (1, 2 * n)).ravel()
+        super().__init__(rows, cols, local.ravel(), 2 * count, (2 * n) ** 2)
+
+
+_ROTATION_PLANS: LockedLRU[_RotationPlan] = LockedLRU(ASSEMBLY_CACHE_SIZE)
+
+
+def _rotation_plan(mesh: Mesh) -> _RotationPlan:
+    """The plan of this mesh, cached by a digest of its faces and vertices."""
+    faces = np.ascontiguousarray(mesh.faces)
+    vertices = np.ascontiguousarray(mesh.vertices)
+    digest = hashlib.blake2b(faces, digest_size=16)
+    digest.update(vertices)
+    key = (digest.digest(), faces.shape, faces.dtype.str, vertices.shape)
+    plan = _ROTATION_PLANS.get(key)
+    if plan is None:
+        plan = _RotationPlan(mesh)
+        _ROTATION_PLANS.put(key, plan)
     return plan
 
 

@@ -70,12 +70,14 @@ from retarget.pipeline import (
     _rendered,
     _singleton_channel,
     _solve_without_foldovers,
+    _TermSum,
     _with_channel_axis,
     base_face_weights,
     check_points,
     handle_constraints,
     retarget,
     target_size,
+    upright_term,
 )
 from retarget.solve import ConformalSolver
 
@@ -108,7 +110,8 @@ class Retargeter:
         The other keyword options of :func:`~retarget.pipeline.retarget` (``mesh``,
         ``coordinates``, ``cell``, ``boundary``, ``importance``, ``importance_map``,
         ``protect_mask``, ``importance_mode``, ``floor``, ``gamma``, ``interpolation``,
-        ``accuracy``, ``threads``, ``lines``, ``line_min_length``, ``line_weight``), fixed
+        ``accuracy``, ``threads``, ``lines``, ``line_min_length``, ``line_weight``,
+        ``upright``), fixed
         for the object's life. ``crop`` is not taken: the prepared problem never crops.
 
     Attributes
@@ -160,6 +163,11 @@ class Retargeter:
         self._floor_option = options.get("floor", "auto")
         self._gamma = float(options.get("gamma", DEFAULT_GAMMA))
         self._floor = float(self.result.diagnostics["floor"])
+        # The turning term of the base weights (upright_term), as the prepared call had
+        # it: part of every factorisation's extra term, with the line term.
+        self._upright = float(self.result.diagnostics["upright"])
+        self._extra = _TermSum(upright_term(mesh, self._base_weights, self._floor,
+                                            self._upright))
         # The line-bending term of the prepared call (the pipeline's, from its segments);
         # it depends on the output size through the warp it is measured on
         # (_constraints_for makes it for every size).
@@ -374,6 +382,8 @@ class Retargeter:
         self._matrix = conformal_energy_matrix(result.mesh, self._coordinates,
                                                self._base_weights)
         self._floor = floor
+        self._extra = _TermSum(upright_term(result.mesh, self._base_weights, floor,
+                                            self._upright))
         self._factors.clear()
 
     def _line_term(self, out_size: tuple[int, int]
@@ -386,7 +396,7 @@ class Retargeter:
             return None
         matrix, _, remeasure = _measured_line_term(
             self.result.mesh, self.result.lines, self._coordinates, self._line_weight,
-            self._frame, self._base_weights, out_size)
+            self._frame, self._base_weights, out_size, self._extra.turning)
         return matrix, remeasure
 
     def _constraints_for(self, handles: Handles | None, out_size: tuple[int, int]) -> bool:
@@ -419,7 +429,8 @@ class Retargeter:
             constraints = combine_constraints(
                 constraints, handle_constraints(self.result.mesh, handles, self._coordinates))
         try:
-            solver = ConformalSolver(self._matrix, constraints, extra=self._line_matrix)
+            solver = ConformalSolver(self._matrix, constraints,
+                                     extra=self._extra(self._line_matrix))
         except ValueError as error:
             if handles is None:
                 raise
@@ -453,14 +464,15 @@ class Retargeter:
                                                  weights)
                 stiffened = [k for k in self._factors if k != base]
                 if len(self._factors) < FACTORISATIONS or not stiffened:
-                    solver = ConformalSolver(matrix, self._constraints, extra=line_matrix)
+                    solver = ConformalSolver(matrix, self._constraints,
+                                             extra=self._extra(line_matrix))
                 else:  # out before a failed refactorisation could leave it broken
                     old = self._factors.pop(stiffened[0])
                     solver = old.solver
                     # A positive reweighting of the system it held: the probe as the
                     # pipeline's rounds run it (REWEIGHT_PROBE_SPREAD).
                     ratio = weights / old.weights
-                    solver.refactor(matrix, extra=line_matrix, probe=bool(
+                    solver.refactor(matrix, extra=self._extra(line_matrix), probe=bool(
                         ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
                 made[0] += 1
                 held = self._factors[key] = _Held(solver, matrix, weights.copy(),

@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from retarget._lru import LockedLRU
-from retarget._validate import check_integer
+from retarget._validate import DEFAULT_UPRIGHT, MAX_UPRIGHT, check_integer, check_upright
 from retarget.constraints import (
     Constraints,
     combine_constraints,
@@ -56,7 +56,7 @@ from retarget.crop import (
     source_window,
     warp_score,
 )
-from retarget.energy import conformal_energy_matrix
+from retarget.energy import conformal_energy_matrix, rotation_energy_matrix
 from retarget.images import check_image
 from retarget.importance import (
     DEFAULT_GAMMA,
@@ -86,22 +86,26 @@ from retarget.lines import (
 from retarget.mesh import MESH_KINDS, Mesh, locate, regular_mesh
 from retarget.render import _check_sampling, render
 from retarget.sizes import MAX_ASPECT, MAX_SCALE, MAX_SIDE, parse_aspect, target_size
-from retarget.solve import CONDITION_LIMIT, ConformalSolver
+from retarget.solve import CONDITION_LIMIT, UNCHANGED, ConformalSolver
 
 __all__ = [
+    "DEFAULT_UPRIGHT",
     "MAX_ASPECT",
     "MAX_POINTS",
     "MAX_SCALE",
     "MAX_SIDE",
+    "MAX_UPRIGHT",
     "Handles",
     "RetargetResult",
     "base_face_weights",
     "check_points",
+    "check_upright",
     "default_cell",
     "handle_constraints",
     "parse_aspect",
     "retarget",
     "target_size",
+    "upright_term",
 ]
 
 #: Most handles (``points``) of one call: each adds up to two rows to the solve.
@@ -280,6 +284,88 @@ def base_face_weights(
     return weights
 
 
+def upright_term(mesh: Mesh, weights: NDArray[np.float64], floor: float, upright: float
+                 ) -> sp.csr_matrix | None:
+    """The turning term of the energy: :func:`~retarget.energy.rotation_energy_matrix`
+    with the weights ``upright * (weight - floor * inside fraction)`` (what each face
+    weighs above an unimportant one), or None when ``upright`` is 0.
+
+    The conformal energy is the same for a region turned as a whole, and an important
+    region squeezed more on one side than the other turns: a rocket leans, a face tilts,
+    an upright cup sits askew (at 4:3 -> 9:16 the important faces of photos turned by
+    8-13 degrees, 95th percentile). This term weighs the turn of each face as its
+    importance weighs its shape, so important content keeps its orientation as well,
+    while the unimportant background (weight 0 here) stays free to turn and flow around
+    it. Zero on translations, uniform scalings and the plain stretch ``diag(sx, sy)``,
+    and with a uniform importance (no face above the floor) zero altogether: such a call
+    solves as without it. The term is real linear in the
+    vertices (not Hermitian in complex form), so it needs the real solve of the sliding
+    border, as the line term does.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    weights : (F,) float array
+        The faces' energy weights (:func:`base_face_weights`).
+    floor : float
+        The weight's floor.
+    upright : float
+        The term's weight, >= 0.
+
+    Returns
+    -------
+    matrix : (2V, 2V) real sparse matrix or None
+    """
+    if upright == 0:
+        return None
+    above = np.maximum(weights - floor * mesh.inside_fraction, 0.0)
+    return rotation_energy_matrix(mesh, upright * above)
+
+
+class _TermSum:
+    """``line + turning`` (the solver's extra term) with one stored pattern, the union of
+    both with explicit zeros kept: scipy's sum drops entries that cancel, and the fold-over
+    rounds scale a line term to zero, while every solve of a job must keep one pattern to
+    refactorise numerically only. ``turning`` is fixed for the object's life; either
+    term may be None."""
+
+    def __init__(self, turning: sp.csr_matrix | None):
+        self.turning = turning
+        self._line_pattern: tuple[NDArray, NDArray] | None = None
+
+    def __call__(self, line: sp.csr_matrix | None) -> sp.csr_matrix | None:
+        turning = self.turning
+        if line is None or turning is None:
+            return turning if line is None else line
+        if self._line_pattern is None or not (
+                np.array_equal(line.indptr, self._line_pattern[0])
+                and np.array_equal(line.indices, self._line_pattern[1])):
+            self._union(line, turning)
+        data = np.zeros(self._indices.size)
+        data[self._line_slots] = line.data
+        data[self._turning_slots] += turning.data
+        total = sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
+                              shape=turning.shape)
+        total.has_canonical_format = True
+        return total
+
+    def _union(self, line: sp.csr_matrix, turning: sp.csr_matrix) -> None:
+        size = turning.shape[1]
+
+        def keys(matrix: sp.csr_matrix) -> NDArray[np.int64]:
+            rows = np.repeat(np.arange(matrix.shape[0], dtype=np.int64), np.diff(matrix.indptr))
+            return rows * size + matrix.indices
+
+        line_keys, turning_keys = keys(line), keys(turning)
+        union = np.union1d(line_keys, turning_keys)
+        self._line_slots = np.searchsorted(union, line_keys)
+        self._turning_slots = np.searchsorted(union, turning_keys)
+        self._indices = (union % size).astype(turning.indices.dtype)
+        self._indptr = np.searchsorted(union // size, np.arange(size + 1)).astype(
+            turning.indptr.dtype)
+        self._line_pattern = (line.indptr.copy(), line.indices.copy())
+
+
 _Params = ParamSpec("_Params")
 
 
@@ -325,6 +411,7 @@ def retarget(
     importance_mode: Literal["add", "replace"] = "add",
     floor: float | Literal["auto"] = "auto",
     gamma: float = DEFAULT_GAMMA,
+    upright: float = DEFAULT_UPRIGHT,
     interpolation: str = "bilinear",
     accuracy: str = "fast",
     threads: int | None = None,
@@ -375,6 +462,15 @@ def retarget(
         squeezes; the value used is in ``diagnostics["floor"]``.
     gamma : float
         Exponent of the face weight.
+    upright : float
+        Weight of the turning term, in [0, 1e4] (:data:`MAX_UPRIGHT`): the turn of each
+        face costs ``upright`` times what the face weighs above the floor
+        (:func:`upright_term`), so important content keeps its orientation as well as its
+        shape; the background stays free to turn. The conformal energy alone (the
+        paper's, ``upright=0``) turns an important region as a whole where it is
+        squeezed unevenly: a rocket leans, a face tilts. Used with
+        ``boundary="sliding"`` (the term needs the real solve); ``diagnostics["upright"]``
+        is the weight used.
     interpolation : {"bilinear", "nearest", "bicubic"}
         Sampling of the source.
     accuracy : {"fast", "exact"}
@@ -452,6 +548,7 @@ def retarget(
         cell, cols, rows, sliding=boundary == "sliding")
     crop_mode = check_crop(crop)
     check_lines(lines, line_min_length, line_weight)
+    upright = check_upright(upright)
     handles = check_points(points, (cols, rows), (out_width, out_height))
     if handles is not None:
         if crop_mode not in ("auto", "none"):
@@ -523,7 +620,8 @@ def retarget(
     if (out_width, out_height) == (cols, rows) and handles is None:
         return dataclasses.replace(
             _identity_result(source, grid, importance_small, weights, edge, float(floor),
-                             timings, started, interpolation, accuracy),
+                             upright if boundary == "sliding" else 0.0, timings, started,
+                             interpolation, accuracy),
             face_importance=per_face, face_protection=protected)
 
     tic = time.perf_counter()
@@ -535,10 +633,16 @@ def retarget(
         found = given_lines  # a crop candidate's, or None without lines
     segments = _line_segments(found, importance_small, grid, line_min_length)
     line_matrix = line_solver = remeasure = None
-    if segments.shape[0] and line_weight > 0:
+    keeps_lines = bool(segments.shape[0]) and line_weight > 0
+    if keeps_lines:
         weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
+    if boundary != "sliding":
+        upright = 0.0  # the term is real linear: the fixed border's solve is complex
+    turning = upright_term(grid, weights, float(floor), upright)
+    if keeps_lines:
         line_matrix, line_solver, remeasure = _measured_line_term(
-            grid, segments, coordinates, line_weight, frame, weights, (out_width, out_height))
+            grid, segments, coordinates, line_weight, frame, weights, (out_width, out_height),
+            turning)
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     base_weights = weights
@@ -548,7 +652,8 @@ def retarget(
         # constraints differ, and a solver of its own is made.
         line_solver if handles is None else None,
         probe_key=(mesh, cols, rows, edge, out_width, out_height, coordinates,
-                   boundary) if handles is None else None)
+                   boundary, upright) if handles is None else None,
+        turning=turning)
     try:
         deformed, weights, matrix, rounds = _solve_without_foldovers(
             grid, coordinates, weights, constraints, float(out_width), float(out_height),
@@ -567,7 +672,8 @@ def retarget(
         tic = time.perf_counter()
         options = dict(mesh=mesh, coordinates=coordinates, cell=cell, boundary=boundary,
                        importance=importance, importance_mode=importance_mode,
-                       floor=floor_option, gamma=gamma, interpolation=interpolation,
+                       floor=floor_option, gamma=gamma, upright=upright,
+                       interpolation=interpolation,
                        accuracy=accuracy, threads=threads, lines=lines,
                        line_min_length=line_min_length, line_weight=line_weight)
         cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
@@ -593,6 +699,7 @@ def retarget(
         "stiffening_rounds": rounds,
         "crop": 0.0,
         "floor": float(floor),
+        "upright": upright,
         "cell": float(edge),
         "faces": int(grid.faces.shape[0]),
         "vertices": int(grid.vertices.shape[0]),
@@ -703,6 +810,7 @@ def _refactoring_solve(
     line_matrix: sp.csr_matrix | None = None,
     solver: ConformalSolver | None = None,
     probe_key: tuple | None = None,
+    turning: sp.csr_matrix | None = None,
 ) -> _RefactoringSolve:
     """The default ``solve`` of :func:`_solve_without_foldovers`: one solver, factorised on
     the first call and refactorised numerically on the next ones.
@@ -731,6 +839,10 @@ def _refactoring_solve(
         the probe reads with one) is at most the energy's alone. Without a line term or a
         given solver, it also names the pool the solver is taken from and given back to
         (:meth:`_RefactoringSolve.release`).
+    turning : (2V, 2V) real sparse matrix, optional
+        The turning term (:func:`upright_term`), part of every solve's extra term with
+        the line term (their sum keeps one pattern: :class:`_TermSum`); fixed for the
+        job, whatever the fold-over rounds do to the weights and the line term.
 
     Returns
     -------
@@ -738,7 +850,8 @@ def _refactoring_solve(
         ``solve(weights, line_matrix=None) -> (deformed, matrix)`` (a
         :data:`WeightedSolve`).
     """
-    return _RefactoringSolve(grid, coordinates, constraints, line_matrix, solver, probe_key)
+    return _RefactoringSolve(grid, coordinates, constraints, line_matrix, solver, probe_key,
+                             turning)
 
 
 class _RefactoringSolve:
@@ -756,9 +869,11 @@ class _RefactoringSolve:
 
     def __init__(self, grid: Mesh, coordinates: str, constraints: Constraints,
                  line_matrix: sp.csr_matrix | None, solver: ConformalSolver | None,
-                 probe_key: tuple | None):
+                 probe_key: tuple | None, turning: sp.csr_matrix | None = None):
         self._grid, self._coordinates, self._constraints = grid, coordinates, constraints
         self._line_matrix, self._solver, self._probe_key = line_matrix, solver, probe_key
+        self._extra = _TermSum(turning)
+        self._last_extra: sp.csr_matrix | None = None
         self._pooled = solver is None and line_matrix is None and probe_key is not None
         self._first: NDArray[np.float64] | None = None
 
@@ -771,16 +886,17 @@ class _RefactoringSolve:
             self._line_matrix = line_matrix
         else:
             line_matrix = self._line_matrix
+        extra = self._extra(line_matrix)
         probe_key = self._probe_key
         if self._first is None:
             probe = _needs_probe(probe_key, weights)
             if self._solver is None and self._pooled:
                 self._solver = _take_solver(probe_key)
             if self._solver is None:
-                self._solver = ConformalSolver(matrix, self._constraints, extra=line_matrix,
+                self._solver = ConformalSolver(matrix, self._constraints, extra=extra,
                                                probe=probe)
             else:
-                self._solver.refactor(matrix, extra=line_matrix, probe=probe)
+                self._solver.refactor(matrix, extra=extra, probe=probe)
             if probe and line_matrix is None:
                 # With a line term the probe reads the unknowns alone (another estimate).
                 _remember_probe(probe_key, weights, self._solver.condition_estimate)
@@ -791,8 +907,12 @@ class _RefactoringSolve:
             # so the condition probe runs again only past REWEIGHT_PROBE_SPREAD. A line
             # term across other directions is PSD too: it cannot make it singular.
             ratio = weights / self._first
-            self._solver.refactor(matrix, extra=line_matrix, probe=bool(
-                ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
+            # The same extra term as the last solve's (the turning term alone: a job
+            # without lines) is not checked and gathered again.
+            self._solver.refactor(matrix, extra=UNCHANGED if extra is self._last_extra
+                                  else extra, probe=bool(
+                                      ratio.max() > REWEIGHT_PROBE_SPREAD * ratio.min()))
+        self._last_extra = extra
         return self._solver.solve(), matrix
 
     def release(self) -> None:
@@ -1217,12 +1337,12 @@ def _near_any(
 def _relevant_folds(
     polygons: NDArray[np.complex128], target_width: float, target_height: float
 ) -> NDArray[np.bool_]:
-    """Faces with non-positive signed area whose bounding box meets the open target."""
+    """Faces with non-positive signed area whose bounding box meets the closed target."""
     folded = signed_area(polygons) <= 0
     x, y = polygons.real, polygons.imag
     meets = (
-        (x.max(axis=1) > 0) & (x.min(axis=1) < target_width)
-        & (y.max(axis=1) > 0) & (y.min(axis=1) < target_height)
+        (x.max(axis=1) >= 0) & (x.min(axis=1) <= target_width)
+        & (y.max(axis=1) >= 0) & (y.min(axis=1) <= target_height)
     )
     return folded & meets
 
@@ -1267,6 +1387,7 @@ def _identity_result(
     weights: NDArray[np.float64],
     edge: float,
     floor: float,
+    upright: float,
     timings: dict[str, float],
     started: float,
     interpolation: str,
@@ -1290,7 +1411,8 @@ def _identity_result(
             "not_converged", "max_iterations", "stiffening_rounds")
     diagnostics = {
         "shortcut": "identity", **dict.fromkeys(none, 0), "mean_iterations": 0.0,
-        "crop": 0.0, "floor": floor, "cell": float(edge), "faces": int(grid.faces.shape[0]),
+        "crop": 0.0, "floor": floor, "upright": upright, "cell": float(edge),
+        "faces": int(grid.faces.shape[0]),
         "vertices": int(grid.vertices.shape[0]),
     }
     return RetargetResult(
@@ -1396,11 +1518,13 @@ def _measured_line_term(
     frame: Constraints,
     weights: NDArray[np.float64],
     out_size: tuple[int, int],
+    turning: sp.csr_matrix | None = None,
 ) -> tuple[sp.csr_matrix, ConformalSolver, LineRemeasure]:
     """:func:`line_term`, the solver of its first solve, and the term's remeasure: the
     term across the segments' images in another solution. Every term they return has the
     same pattern (:class:`~retarget.lines.BendRows`), so a solver refactorises
-    numerically for it (:func:`_refactoring_solve`)."""
+    numerically for it (:func:`_refactoring_solve`). ``turning``: the turning term
+    (:func:`upright_term`), part of the first solve's extra term too."""
     bends = BendRows(grid, segments, coordinates, weight)
     vector = segments[:, 1] - segments[:, 0]
     stretched = (vector.real * out_size[0] / grid.width
@@ -1413,7 +1537,7 @@ def _measured_line_term(
     # Only the directions are read from this solve: the system solved with the result's
     # term has the same null space (the border's) and is probed and checked itself.
     solver = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), frame,
-                             extra=bends.matrix(stretched), probe=False)
+                             extra=_TermSum(turning)(bends.matrix(stretched)), probe=False)
     return remeasure(solver.solve()), solver, remeasure
 
 

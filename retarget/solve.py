@@ -65,6 +65,7 @@ import math
 import threading
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 
 import cvxopt
 import numpy as np
@@ -258,9 +259,9 @@ class ConformalSolver:
         self._fixed = fixed
         self._blocks = _shared_blocks(self._matrix, self._extra, fixed, self.is_complex)
         _check_hermitian(self._matrix, self._blocks)
-        q_ff, q_fa = self._blocks.split(self._matrix)
+        q_ff, q_fa, energy_norm = self._blocks.split(self._matrix)
         self._core = _EliminatedKKT(q_ff, q_fa, self._blocks.free, fixed, sp.csr_matrix(rows),
-                                    method, probe, self._blocks.energy_norm(self._matrix))
+                                    method, probe, energy_norm)
         self._schur: NDArray[np.complex128] | None = None
 
     @property
@@ -328,14 +329,14 @@ class ConformalSolver:
         """
         checked = _check_matrix(matrix, self._constraints.vertex_count, self._blocks)
         if not isinstance(extra, _Unchanged):
-            extra = _check_extra(extra, self._constraints)
+            extra = _check_extra(extra, self._constraints, self._blocks.extra_mirror)
             if not (self._blocks.matches(checked) and self._blocks.take_extra(extra)):
                 self._blocks = _shared_blocks(checked, extra, self._fixed, self.is_complex)
             self._extra = extra
         if not self._blocks.matches(checked):
             self._blocks = _shared_blocks(checked, self._extra, self._fixed, self.is_complex)
-        q_ff, q_fa = self._blocks.split(checked)
-        self._core.refactor(q_ff, q_fa, probe, self._blocks.energy_norm(checked))
+        q_ff, q_fa, energy_norm = self._blocks.split(checked)
+        self._core.refactor(q_ff, q_fa, probe, energy_norm)
         self._matrix = checked
         self._schur = None
 
@@ -587,37 +588,34 @@ class _QuadraticBlocks:
             else:
                 source = block.data % base - 1
                 source[source < 0] = parts
-                extra_entry = block.data // base - 1
+                entry = block.data // base - 1
+                # Where extra's entry of each stored entry is, and where it has none.
+                extra_entry = (np.maximum(entry, 0), entry < 0)
                 added = _gathered(extra.data, extra_entry)
             self._blocks.append([block.shape, block.indptr, block.indices, source, added,
                                  extra_entry])
+
+    def extra_mirror(self, extra: sp.csr_matrix) -> NDArray[np.int64] | None:
+        """The mirrored entry of every entry of ``extra`` if it has the extra pattern
+        these maps were made for and that pattern is symmetric, else None; made when
+        first needed (the symmetry check of a refactorisation's extra term, a gather
+        instead of a transpose: 0.6 ms a solve at 1 MP with the turning term)."""
+        pattern = self._extra_pattern
+        if pattern is None or not _same_pattern((extra.indptr, extra.indices), pattern):
+            return None
+        if not hasattr(self, "_extra_mirror"):
+            self._extra_mirror = _mirror_of(*pattern, extra.shape)
+        return self._extra_mirror
 
     @functools.cached_property
     def mirror(self) -> NDArray[np.int64] | None:
         """The mirrored entry ``(j, i)`` of every entry ``(i, j)``, or None if the pattern
         is not symmetric; made when first needed (a refactorisation's check)."""
-        numbered = sp.csr_matrix((np.arange(self.indices.size), self.indices, self.indptr),
-                                 shape=self.shape)
-        mirrored = numbered.T.tocsr()  # canonical: sorted by the transposed conversion
-        if not self.matches(mirrored):
-            return None
-        return mirrored.data
+        return _mirror_of(self.indptr, self.indices, self.shape)
 
     def matches(self, matrix: sp.csr_matrix) -> bool:
         """Whether ``matrix`` (canonical CSR) has the pattern these maps were made for."""
         return _same_pattern((matrix.indptr, matrix.indices), (self.indptr, self.indices))
-
-    def energy_norm(self, matrix: sp.csr_matrix) -> float | None:
-        """The row-sum norm of ``Q_ff`` without the extra term (None without one): the
-        scale of the LDL^T's regularisation. A line term weighs hundreds of times the
-        energy; relative to ``|Q|`` with it, ``delta`` left refinement converging by
-        0.6 a step (10 steps, not 2-3, on the photos of ``bench/lines.py``)."""
-        shape, indptr, indices, source, added, _ = self._blocks[0]
-        if added is None:
-            return None
-        parts = self._parts(matrix)
-        return _row_sum_norm(sp.csc_matrix((parts[source], indices, indptr), shape=shape),
-                             symmetric=True)
 
     def _parts(self, matrix: sp.csr_matrix) -> NDArray:
         """The values the maps index: the data (complex problems) or its real part,
@@ -637,22 +635,48 @@ class _QuadraticBlocks:
             block[4] = _gathered(extra.data, block[5])
         return True
 
-    def split(self, matrix: sp.csr_matrix) -> tuple[sp.csc_matrix, sp.csc_matrix]:
-        """``(Q_ff, Q_fa)`` for a matrix of this pattern (:meth:`matches`), owning their
-        arrays."""
+    def split(self, matrix: sp.csr_matrix
+              ) -> tuple[sp.csc_matrix, sp.csc_matrix, float | None]:
+        """``(Q_ff, Q_fa, energy_norm)`` for a matrix of this pattern (:meth:`matches`),
+        the blocks owning their arrays. ``energy_norm``: the row-sum norm of ``Q_ff``
+        without the extra term (None without one), the scale of the LDL^T's
+        regularisation. A line term weighs hundreds of times the energy; relative to
+        ``|Q|`` with it, ``delta`` left refinement converging by 0.6 a step (10 steps,
+        not 2-3, on the photos of ``bench/lines.py``)."""
         parts = self._parts(matrix)
         blocks = []
+        energy_norm = None
         for shape, indptr, indices, source, added, _ in self._blocks:
-            values = parts[source] if added is None else parts[source] + added
+            values = parts[source]
+            if added is not None:
+                if not blocks:  # Q_ff's energy part, symmetric: column sums for row sums
+                    energy_norm = _row_sum_norm(sp.csc_matrix((values, indices, indptr),
+                                                              shape=shape), symmetric=True)
+                values = values + added
             block = sp.csc_matrix((values, indices.copy(), indptr.copy()), shape=shape)
             block.has_canonical_format = True
             blocks.append(block)
-        return blocks[0], blocks[1]
+        return blocks[0], blocks[1], energy_norm
 
 
-def _gathered(data: NDArray[np.float64], entry: NDArray[np.int64]) -> NDArray[np.float64]:
-    """``data[entry]``, 0 where ``entry`` is -1 (no entry)."""
-    return np.where(entry >= 0, data[np.maximum(entry, 0)], 0.0)
+def _mirror_of(indptr: NDArray, indices: NDArray, shape: tuple[int, int]
+               ) -> NDArray[np.int64] | None:
+    """The entry ``(j, i)`` of every entry ``(i, j)`` of a canonical CSR pattern, or None
+    if the pattern is not symmetric."""
+    numbered = sp.csr_matrix((np.arange(indices.size), indices, indptr), shape=shape)
+    mirrored = numbered.T.tocsr()  # canonical: sorted by the transposed conversion
+    if not _same_pattern((mirrored.indptr, mirrored.indices), (indptr, indices)):
+        return None
+    return mirrored.data
+
+
+def _gathered(data: NDArray[np.float64],
+              entry: tuple[NDArray[np.int64], NDArray[np.bool_]]) -> NDArray[np.float64]:
+    """``data[index]``, 0 where ``missing``, for ``entry = (index, missing)``."""
+    index, missing = entry
+    values = data[index]
+    values[missing] = 0.0
+    return values
 
 
 def _numbered(
@@ -1247,9 +1271,12 @@ def _real_form(matrix: sp.csr_matrix, extra: sp.csr_matrix | None = None) -> sp.
     return form if extra is None else (form + extra).tocsr()
 
 
-def _check_extra(extra: sp.spmatrix | None, constraints: Constraints) -> sp.csr_matrix | None:
+def _check_extra(extra: sp.spmatrix | None, constraints: Constraints,
+                 mirror_of: Callable[[sp.csr_matrix], NDArray[np.int64] | None] | None = None
+                 ) -> sp.csr_matrix | None:
     """The extra real quadratic term of :class:`ConformalSolver`, checked, canonical (a
-    copy if the caller's was not)."""
+    copy if the caller's was not). ``mirror_of(extra)``: the mirrored entry of each of
+    its entries when known for its pattern (:meth:`_QuadraticBlocks.extra_mirror`)."""
     if extra is None:
         return None
     if constraints.is_complex:
@@ -1265,11 +1292,17 @@ def _check_extra(extra: sp.spmatrix | None, constraints: Constraints) -> sp.csr_
         raise ValueError(f"extra must have shape ({size}, {size}), got {result.shape}")
     if result.nnz and not np.all(np.isfinite(result.data)):
         raise ValueError("extra must be finite")
-    asymmetry = abs(result - result.T)
-    scale = float(abs(result).max()) if result.nnz else 0.0
-    if asymmetry.nnz and asymmetry.max() > 1e-10 * scale:
+    result = _canonical(result)
+    scale = float(np.max(np.abs(result.data), initial=0.0))
+    mirror = None if mirror_of is None else mirror_of(result)
+    if mirror is not None:
+        asymmetry = float(np.max(np.abs(result.data - result.data[mirror]), initial=0.0))
+    else:
+        difference = abs(result - result.T)
+        asymmetry = float(difference.max()) if difference.nnz else 0.0
+    if asymmetry > 1e-10 * scale:
         raise ValueError("extra must be symmetric")
-    return _canonical(result)
+    return result
 
 
 def _canonical(matrix: sp.csr_matrix) -> sp.csr_matrix:

@@ -66,6 +66,10 @@ LINES_DESCRIPTION = (
     "Keep long straight lines straight: auto (detected lines get a bending penalty in the "
     "energy) or none."
 )
+UPRIGHT_DESCRIPTION = (
+    "Weight of the turning term: important content keeps its orientation as well as its "
+    "shape (a rocket does not lean); 0 for the paper's conformal energy alone."
+)
 
 
 class Boundary(StrEnum):

@@ -9,7 +9,7 @@ import pytest
 from skimage import data
 
 from retarget.constraints import sliding_border
-from retarget.energy import energy, face_distortion
+from retarget.energy import energy, face_distortion, face_rotations
 from retarget.importance import importance_map
 from retarget.pipeline import (
     MAX_ASPECT,
@@ -55,17 +55,38 @@ def test_salient_disk_stays_a_disk(width, height, aspect, resized_ratio):
     assert red_axis_ratio(image) < 1.02
 
 
-def test_face_keeps_its_shape():
-    image = data.astronaut()
-    result = retarget(image, aspect="16:9")  # 512 x 512 -> 512 x 288
+def _on_the_face(image: np.ndarray, result) -> np.ndarray:
+    """Mesh faces whose centre lies on the detected face of ``image`` (512 x 512)."""
     faces = importance_map(image, "faces", max_side=None) > 0.5
     assert faces.sum() > 2000
     centres = result.mesh.vertices[result.mesh.faces].mean(axis=1) - (0.5 + 0.5j)
     r = np.clip(np.round(centres.imag).astype(int), 0, 511)
     c = np.clip(np.round(centres.real).astype(int), 0, 511)
-    on_face = faces[r, c]
+    return faces[r, c]
+
+
+def test_face_keeps_its_shape():
+    # The paper's conformal energy alone (upright=0): the face keeps its shape.
+    image = data.astronaut()
+    result = retarget(image, aspect="16:9", upright=0)  # 512 x 512 -> 512 x 288
+    on_face = _on_the_face(image, result)
     distortion = face_distortion(result.mesh, result.deformed)
     assert np.median(distortion[on_face]) < 1.05  # a plain resize gives 1.78 everywhere
+    assert np.median(distortion[~on_face]) > np.median(distortion[on_face])
+
+
+def test_the_turning_term_keeps_the_face_upright_for_a_little_of_its_shape():
+    """The default turning term (upright=2): the face turned by 10.5 degrees (95th
+    percentile of its faces) with the conformal energy alone, 3.6 with the term; its
+    median distortion goes from 1.019 to 1.065, still far from the plain resize's 1.78."""
+    image = data.astronaut()
+    results = {upright: retarget(image, aspect="16:9", upright=upright) for upright in (0, 2)}
+    on_face = _on_the_face(image, results[0])
+    turned = {upright: np.percentile(np.abs(face_rotations(r.mesh, r.deformed))[on_face], 95)
+              for upright, r in results.items()}
+    assert turned[2] < 0.5 * turned[0]
+    distortion = face_distortion(results[2].mesh, results[2].deformed)
+    assert np.median(distortion[on_face]) < 1.08
     assert np.median(distortion[~on_face]) > np.median(distortion[on_face])
 
 
@@ -489,3 +510,17 @@ def test_jobs_of_one_geometry_in_threads_share_the_solver_pool_safely():
             photos * 3))
     for k, deformed in enumerate(together):
         np.testing.assert_array_equal(deformed, alone[k % len(photos)])
+
+
+def test_a_fold_against_the_border_is_relevant():
+    """A face folded over the target's side, its edge on the side (the border points stay
+    on it): it meets the closed target, so the rounds stiffen it. Counted outside, it
+    was left folded and the render skipped it (coffee at 1:1 with squares, upright=2:
+    seven faces of the last column, folded over x' = 200)."""
+    from retarget.pipeline import _relevant_folds
+
+    folded = np.array([[200.7 + 144j, 200 + 143.6j, 200 + 149.5j, 202.2 + 149.8j]])
+    beyond = folded + 1.0
+    assert _relevant_folds(folded, 200.0, 200.0).tolist() == [True]
+    assert _relevant_folds(beyond, 200.0, 200.0).tolist() == [False]
+    assert _relevant_folds(folded[:, ::-1], 200.0, 200.0).tolist() == [False]  # not folded

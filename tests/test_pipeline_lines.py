@@ -38,9 +38,11 @@ def run(image, **options):
 
 @pytest.fixture(scope="module")
 def both():
+    # The line term on the paper's energy alone (upright=0): the turning term straightens
+    # the line past the disk by itself (test_upright_straightens_the_line_past_the_disk).
     image = lines_scene()
-    return (run(image, aspect="1:1", crop="none", lines="none"),
-            run(image, aspect="1:1", crop="none", lines="auto"))
+    return (run(image, aspect="1:1", crop="none", lines="none", upright=0),
+            run(image, aspect="1:1", crop="none", lines="auto", upright=0))
 
 
 def test_lines_none_reports_nothing(both):
@@ -214,7 +216,7 @@ def test_bad_line_options_name_the_parameter(options, name):
 def test_threads_do_not_change_the_lines(both):
     """The detector runs in the geometry's thread unless threads=1: same result."""
     _, straight = both
-    alone = run(lines_scene(), aspect="1:1", crop="none", lines="auto", threads=1)
+    alone = run(lines_scene(), aspect="1:1", crop="none", lines="auto", threads=1, upright=0)
     assert np.array_equal(alone.lines, straight.lines)
     assert np.abs(alone.deformed - straight.deformed).max() <= 1e-9 * 320
 
@@ -286,7 +288,8 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
 
     monkeypatch.setattr(pipeline._RefactoringSolve, "__call__", recorded)
     _, image, _, _ = next(bench_module("lines").random_scenes(320, 320, range(1, 2)))
-    result = run(image, aspect="16:9", crop="none", lines="auto")
+    # The paper's energy with the line term (no turning term), as solved again below.
+    result = run(image, aspect="16:9", crop="none", lines="auto", upright=0)
     rounds = result.diagnostics["stiffening_rounds"]
     assert rounds >= 2 and len(solutions) == rounds + 1
     mesh, segments = result.mesh, result.lines

@@ -182,10 +182,11 @@ def test_page_sends_the_crop_choice(browser: Any, live_server: LiveServer,
 
 def test_page_sends_the_lines_choice(browser: Any, live_server: LiveServer,
                                      astronaut: np.ndarray, tmp_path: Path) -> None:
-    """The lines select reaches the service (read back from the request the page sent)."""
+    """The lines and upright selects reach the service (read back from the request the
+    page sent)."""
     upload = tmp_path / "astronaut.png"
     upload.write_bytes(encode_image(astronaut, "png"))
     shown, sent = _retarget_with(browser, live_server, upload,
-                                 {"#aspect": "9:16", "#lines": "auto"})
+                                 {"#aspect": "9:16", "#lines": "auto", "#upright": "0"})
     assert shown == "288 \u00d7 512"
-    assert sent["lines"] == "auto"
+    assert sent["lines"] == "auto" and sent["upright"] == "0"

@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from retarget._validate import check_lines_mode
+from retarget._validate import DEFAULT_UPRIGHT, MAX_UPRIGHT, check_lines_mode, check_upright
 from retarget.coordinates import FAMILIES
 from retarget.crop import check_crop
 from retarget.imageio import FORMATS
@@ -82,6 +82,7 @@ class RetargetOptions:
     importance: str = "auto"
     crop: str = "auto"
     lines: str = "none"
+    upright: float = DEFAULT_UPRIGHT
     protect: str | None = None
     format: str | None = None
     quality: int | None = None
@@ -96,7 +97,8 @@ class RetargetOptions:
         return cls(
             aspect=args.aspect, size=args.size, mesh=args.mesh, coordinates=args.coordinates,
             cell=args.cell, boundary=args.boundary, importance=args.importance,
-            crop=args.crop, lines=args.lines, protect=args.protect, format=args.format,
+            crop=args.crop, lines=args.lines, upright=args.upright, protect=args.protect,
+            format=args.format,
             quality=args.quality, points=tuple(args.point or ()),
             relative_points=getattr(args, "relative_points", False),
         )
@@ -118,6 +120,7 @@ class RetargetOptions:
             "coordinates": self.coordinates, "cell": self.cell, "boundary": self.boundary,
             "importance": parse_importance_method(self.importance),
             "crop": check_crop(self.crop), "lines": check_lines_mode(self.lines),
+            "upright": check_upright(self.upright),
         }
         if self.points:
             kwargs["points"] = self.pixel_points(source_size)
@@ -158,7 +161,7 @@ class RetargetOptions:
             fields["aspect"] = str(self.aspect)
         fields.update(mesh=self.mesh, coordinates=self.coordinates, boundary=self.boundary,
                       importance=self.importance, crop=self.crop, lines=self.lines,
-                      format=fmt)
+                      upright=repr(float(self.upright)), format=fmt)
         if self.cell is not None:
             fields["cell"] = repr(float(self.cell))
         quality = self.quality_for(fmt)
@@ -225,6 +228,18 @@ def _crop(text: str) -> str:
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
     return text.strip().lower()
+
+
+def _upright(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    try:
+        return check_upright(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"upright must be a number in [0, {MAX_UPRIGHT:g}], got {text!r}") from None
 
 
 def _lines(text: str) -> str:
@@ -313,6 +328,12 @@ def add_retarget_arguments(parser: argparse.ArgumentParser, *,
         "--lines", type=_lines, default="none", metavar="LINES",
         help="keep long straight lines straight: auto (detected lines get a bending "
         "penalty) or none (default: %(default)s)",
+    )
+    method.add_argument(
+        "--upright", type=_upright, default=DEFAULT_UPRIGHT, metavar="WEIGHT",
+        help="weight of the turning term: important content keeps its orientation as well "
+        "as its shape (a rocket does not lean); 0 for the paper's conformal energy alone "
+        f"(0 to {MAX_UPRIGHT:g}, default: %(default)s)",
     )
     where = ("fractions of the width and height, 0 to 1 edge to edge" if relative_points
              else "pixels, pixel (row r, column c) at (c, r)")

@@ -9,7 +9,7 @@ from fastapi.responses import Response
 
 from retarget.crop import check_crop
 from retarget.lines import check_lines_mode
-from retarget.pipeline import MAX_SIDE
+from retarget.pipeline import DEFAULT_UPRIGHT, MAX_SIDE, MAX_UPRIGHT
 
 from ..jobs import RetargetJob, run_retarget
 from ..preview import parse_points
@@ -19,6 +19,7 @@ from ..schemas import (
     DEFAULT_MESH,
     IMAGE_MEDIA_TYPES,
     LINES_DESCRIPTION,
+    UPRIGHT_DESCRIPTION,
     Boundary,
     ImportanceMode,
     OutputFormat,
@@ -104,6 +105,8 @@ async def retarget_image(
     importance: ImportanceForm = "auto",
     crop: Annotated[str, Form(max_length=16, description=CROP_DESCRIPTION)] = "auto",
     lines: Annotated[str, Form(max_length=16, description=LINES_DESCRIPTION)] = "none",
+    upright: Annotated[float, Form(ge=0, le=MAX_UPRIGHT, allow_inf_nan=False,
+                                   description=UPRIGHT_DESCRIPTION)] = DEFAULT_UPRIGHT,
     points: PointsForm = None,
     importance_mode: ImportanceModeForm = (
         ImportanceMode.add),
@@ -120,7 +123,7 @@ async def retarget_image(
         "mesh": mesh.value, "coordinates": coordinates.value, "boundary": boundary.value,
         "importance": importance_option(importance), "importance_mode": importance_mode.value,
         "crop": check_crop(crop),  # the library's message (422), before a worker is taken
-        "lines": check_lines_mode(lines),
+        "lines": check_lines_mode(lines), "upright": upright,
     }
     if cell is not None:
         options["cell"] = cell

@@ -70,7 +70,8 @@ $("form").addEventListener("submit", async (event) => {
         headers: { Accept: "image/*" },
         body: formFor(file, {
           aspect: aspectValue(), mesh: $("mesh").value, importance,
-          crop: $("crop").value, lines: $("lines").value, format: $("format").value,
+          crop: $("crop").value, lines: $("lines").value, upright: $("upright").value,
+          format: $("format").value,
         }),
       }),
       fetch("/importance", { method: "POST", body: formFor(file, { importance }) }),
