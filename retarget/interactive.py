@@ -163,11 +163,10 @@ class Retargeter:
         self._floor_option = options.get("floor", "auto")
         self._gamma = float(options.get("gamma", DEFAULT_GAMMA))
         self._floor = float(self.result.diagnostics["floor"])
-        # The turning term of the base weights (upright_term), as the prepared call had
-        # it: part of every factorisation's extra term, with the line term.
+        # The turning term (upright_term), as the prepared call had it: part of every
+        # factorisation's extra term, with the line term.
         self._upright = float(self.result.diagnostics["upright"])
-        self._extra = _TermSum(upright_term(mesh, self._base_weights, self._floor,
-                                            self._upright))
+        self._extra = _TermSum(self._turning(self._floor))
         # The line-bending term of the prepared call (the pipeline's, from its segments);
         # it depends on the output size through the warp it is measured on
         # (_constraints_for makes it for every size).
@@ -382,9 +381,16 @@ class Retargeter:
         self._matrix = conformal_energy_matrix(result.mesh, self._coordinates,
                                                self._base_weights)
         self._floor = floor
-        self._extra = _TermSum(upright_term(result.mesh, self._base_weights, floor,
-                                            self._upright))
+        self._extra = _TermSum(self._turning(floor))
         self._factors.clear()
+
+    def _turning(self, floor: float) -> sp.csr_matrix | None:
+        """The turning term of this floor, of the weights without the line term's boost
+        on objects (as :func:`~retarget.pipeline.retarget` makes it)."""
+        result = self.result
+        return upright_term(result.mesh, base_face_weights(
+            result.mesh, result.face_importance, result.face_protection, floor, self._gamma),
+            floor, self._upright)
 
     def _line_term(self, out_size: tuple[int, int]
                    ) -> tuple[sp.csr_matrix, LineRemeasure] | None:

@@ -306,7 +306,8 @@ def upright_term(mesh: Mesh, weights: NDArray[np.float64], floor: float, upright
     ----------
     mesh : Mesh
     weights : (F,) float array
-        The faces' energy weights (:func:`base_face_weights`).
+        The faces' energy weights (:func:`base_face_weights`, without the line term's
+        boost).
     floor : float
         The weight's floor.
     upright : float
@@ -357,7 +358,11 @@ class _TermSum:
             return rows * size + matrix.indices
 
         line_keys, turning_keys = keys(line), keys(turning)
-        union = np.union1d(line_keys, turning_keys)
+        # Both are sorted (canonical CSR): a stable sort merges the two runs in linear
+        # time, where np.union1d's hashing took 15-20 ms a line job at 640 px.
+        both = np.concatenate([line_keys, turning_keys])
+        both.sort(kind="stable")
+        union = both[np.concatenate([[True], both[1:] != both[:-1]])]
         self._line_slots = np.searchsorted(union, line_keys)
         self._turning_slots = np.searchsorted(union, turning_keys)
         self._indices = (union % size).astype(turning.indices.dtype)
@@ -634,11 +639,15 @@ def retarget(
     segments = _line_segments(found, importance_small, grid, line_min_length)
     line_matrix = line_solver = remeasure = None
     keeps_lines = bool(segments.shape[0]) and line_weight > 0
-    if keeps_lines:
-        weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
     if boundary != "sliding":
         upright = 0.0  # the term is real linear: the fixed border's solve is complex
+    # Of the weights before the line term's boost on objects. With it (objects' turns 16
+    # times dearer) bench/lines.py's scene 21 at 4:3 -> 9:16 (1155 px) took 19 fold-over
+    # rounds and ended with a line 36 px off straight (3 rounds and 1.1 px without); at
+    # 640 px the rounds of the 168 scenes went from 287 to 252, the worst line 30 -> 17 px.
     turning = upright_term(grid, weights, float(floor), upright)
+    if keeps_lines:
+        weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
     if keeps_lines:
         line_matrix, line_solver, remeasure = _measured_line_term(
             grid, segments, coordinates, line_weight, frame, weights, (out_width, out_height),
