@@ -500,11 +500,11 @@ def retarget(
         While lines are kept, the faces of objects weigh
         :data:`~retarget.lines.OBJECT_BOOST` times more (the term stiffens the
         background; see :func:`base_face_weights`). ``"none"`` by default: on
-        ``bench/lines.py`` the term brings the lines of photos from 4-6 px of bending to
-        under 1 px, but on its generated scenes (640 px, the warp alone) 11 of 144 drawn
+        ``bench/lines.py`` the term brings the lines of photos from 3-4 px of bending to
+        under 1 px, but on its generated scenes (640 px, the warp alone) 7 of 144 drawn
         lines stay over 1 px (mostly at 4:3 -> 9:16, where the fold-over rounds bend
-        them; 22 at 1 MP), 13 of 60 scenes have an object worse by over 0.01 in
-        proportion (at most 0.06), and the call takes about 1.8-2 times as long (the
+        them; 17 at 1 MP), 3 of 60 scenes have an object worse by over 0.01 in
+        proportion (at most 0.044), and the call takes about 2 times as long (the
         issue's targets are 1 px, 0.01 and 15 %).
     line_min_length : float
         Shortest segment kept, as a fraction of the image's longer side, in (0, 1].

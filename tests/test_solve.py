@@ -1102,3 +1102,27 @@ def test_row_sum_norm_is_the_largest_absolute_row_sum(fmt):
     assert _row_sum_norm(symmetric, symmetric=True) == pytest.approx(
         np.abs(square).sum(axis=1).max(), rel=1e-15)
     assert _row_sum_norm(sp.csr_matrix((4, 5))) == 0.0
+
+
+def test_refactor_refuses_an_asymmetric_extra_of_the_known_pattern():
+    """A refactorisation checks the symmetry of an extra term of the pattern its maps know
+    by its mirror map, not a transpose: the same verdict, the same message."""
+    import scipy.sparse as sp
+
+    mesh, problems = real_problems("hexagon")
+    matrix = conformal_energy_matrix(mesh, FAMILY, random_weights(mesh, 95))
+    extra = symmetric_extra(mesh.vertices.size, 96)
+    constraints = problems["sliding border"]
+    solver = ConformalSolver(matrix, constraints, extra=extra)
+    canonical = sp.csr_matrix(extra)
+    canonical.sum_duplicates()
+    off = np.flatnonzero(np.repeat(np.arange(canonical.shape[0]), np.diff(canonical.indptr))
+                         != canonical.indices)[0]
+    lopsided = canonical.copy()
+    lopsided.data[off] *= 1.5  # one entry off the diagonal, its mirror left alone
+    assert solver._blocks.extra_mirror(lopsided) is not None
+    with pytest.raises(ValueError, match="extra must be symmetric"):
+        solver.refactor(matrix, extra=lopsided)
+    with pytest.raises(ValueError, match="extra must be symmetric"):
+        ConformalSolver(matrix, constraints, extra=lopsided)
+    solver.refactor(matrix, extra=reweighted_extra(extra, 97))  # symmetric: taken
