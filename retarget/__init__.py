@@ -39,6 +39,8 @@ _LOCATIONS = {
     "spectrum": "element",
     "conformal_energy_matrix": "energy",
     "face_distortion": "energy",
+    "face_rotations": "energy",
+    "rotation_energy_matrix": "energy",
     "face_weights": "importance",
     "importance_map": "importance",
     "Retargeter": "interactive",

@@ -111,8 +111,8 @@ class Retargeter:
         ``coordinates``, ``cell``, ``boundary``, ``importance``, ``importance_map``,
         ``protect_mask``, ``importance_mode``, ``floor``, ``gamma``, ``interpolation``,
         ``accuracy``, ``threads``, ``lines``, ``line_min_length``, ``line_weight``,
-        ``upright``), fixed
-        for the object's life. ``crop`` is not taken: the prepared problem never crops.
+        ``upright``), fixed for the object's life. ``crop`` is not taken: the prepared
+        problem never crops.
 
     Attributes
     ----------

@@ -298,9 +298,9 @@ def upright_term(mesh: Mesh, weights: NDArray[np.float64], floor: float, upright
     while the unimportant background (weight 0 here) stays free to turn and flow around
     it. Zero on translations, uniform scalings and the plain stretch ``diag(sx, sy)``,
     and with a uniform importance (no face above the floor) zero altogether: such a call
-    solves as without it. The term is real linear in the
-    vertices (not Hermitian in complex form), so it needs the real solve of the sliding
-    border, as the line term does.
+    solves as without it. The term is real linear in the vertices (not Hermitian in
+    complex form), so it needs the real solve of the sliding border, as the line term
+    does.
 
     Parameters
     ----------
@@ -648,7 +648,6 @@ def retarget(
     turning = upright_term(grid, weights, float(floor), upright)
     if keeps_lines:
         weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
-    if keeps_lines:
         line_matrix, line_solver, remeasure = _measured_line_term(
             grid, segments, coordinates, line_weight, frame, weights, (out_width, out_height),
             turning)

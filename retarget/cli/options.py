@@ -98,8 +98,7 @@ class RetargetOptions:
             aspect=args.aspect, size=args.size, mesh=args.mesh, coordinates=args.coordinates,
             cell=args.cell, boundary=args.boundary, importance=args.importance,
             crop=args.crop, lines=args.lines, upright=args.upright, protect=args.protect,
-            format=args.format,
-            quality=args.quality, points=tuple(args.point or ()),
+            format=args.format, quality=args.quality, points=tuple(args.point or ()),
             relative_points=getattr(args, "relative_points", False),
         )
 
