@@ -999,7 +999,9 @@ def _solve_without_foldovers(
     pushes the whole squeeze into the unimportant cells, which may then fold. Only folds
     that can reach the output matter: the renderer skips folded faces and fills what no
     face covers from the nearest covered pixel, so a fold whose deformed bounding box
-    misses the target rectangle ``(0, W') x (0, H')`` is harmless and left alone.
+    misses the closed target rectangle ``[0, W'] x [0, H']`` is harmless and left alone
+    (one folded over a side, its edge on the side where the border points stay, meets
+    it).
 
     1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds, up to
        :data:`FOLDOVER_MAX_WEIGHT` times the largest original weight (above the
