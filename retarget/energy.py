@@ -174,16 +174,9 @@ def rotation_energy_matrix(mesh: Mesh, weights: ArrayLike) -> sp.csr_matrix:
         If ``mesh`` is not a Mesh or ``weights`` not a finite non-negative (F,) array.
     """
     _check_mesh(mesh)
-    count = mesh.faces.shape[0]
-    try:
-        values = np.asarray(weights, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"weights must be a real (F,) array: {error}") from None
-    if values.shape != (count,):
-        raise ValueError(f"weights must have shape ({count},), one per face, got {values.shape}")
-    if not np.all(np.isfinite(values)) or np.any(values < 0):
-        raise ValueError("weights must be finite and >= 0")
-    return _rotation_plan(mesh).matrix(values)
+    if weights is None:
+        raise ValueError("weights must be a real (F,) array, got None")
+    return _rotation_plan(mesh).matrix(_face_weights(mesh, weights, zero=True))
 
 
 def face_rotations(mesh: Mesh, deformed: ArrayLike) -> NDArray[np.float64]:
@@ -216,7 +209,9 @@ def _check_mesh(mesh: Mesh) -> None:
         raise ValueError(f"mesh must be a retarget.mesh.Mesh, got {type(mesh).__name__}")
 
 
-def _face_weights(mesh: Mesh, weights: ArrayLike | None) -> NDArray[np.float64]:
+def _face_weights(mesh: Mesh, weights: ArrayLike | None, *, zero: bool = False
+                  ) -> NDArray[np.float64]:
+    """The checked (F,) weights, all ones for None; positive, or ``zero``: non-negative."""
     count = mesh.faces.shape[0]
     if weights is None:
         return np.ones(count)
@@ -226,8 +221,8 @@ def _face_weights(mesh: Mesh, weights: ArrayLike | None) -> NDArray[np.float64]:
         raise ValueError(f"weights must be a real (F,) array: {error}") from None
     if values.shape != (count,):
         raise ValueError(f"weights must have shape ({count},), one per face, got {values.shape}")
-    if not np.all(np.isfinite(values)) or np.any(values <= 0):
-        raise ValueError("weights must be finite and > 0")
+    if not np.all(np.isfinite(values)) or np.any(values < 0 if zero else values <= 0):
+        raise ValueError(f"weights must be finite and {'>=' if zero else '>'} 0")
     return values
 
 

@@ -402,7 +402,7 @@ class Retargeter:
             return None
         matrix, _, remeasure = _measured_line_term(
             self.result.mesh, self.result.lines, self._coordinates, self._line_weight,
-            self._frame, self._base_weights, out_size, self._extra.turning)
+            self._frame, self._base_weights, out_size, self._extra)
         return matrix, remeasure
 
     def _constraints_for(self, handles: Handles | None, out_size: tuple[int, int]) -> bool:

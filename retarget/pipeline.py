@@ -645,12 +645,14 @@ def retarget(
     # times dearer) bench/lines.py's scene 21 at 4:3 -> 9:16 (1155 px) took 19 fold-over
     # rounds and ended with a line 36 px off straight (3 rounds and 1.1 px without); at
     # 640 px the rounds of the 168 scenes went from 287 to 252, the worst line 30 -> 17 px.
-    turning = upright_term(grid, weights, float(floor), upright)
+    # One sum for the line term's first solve and the main ones: the union of the two
+    # patterns is made once.
+    terms = _TermSum(upright_term(grid, weights, float(floor), upright))
     if keeps_lines:
         weights = base_face_weights(grid, per_face, protected, floor, gamma, keeps_lines=True)
         line_matrix, line_solver, remeasure = _measured_line_term(
             grid, segments, coordinates, line_weight, frame, weights, (out_width, out_height),
-            turning)
+            terms)
     if lines == "auto":
         timings["lines"] = time.perf_counter() - tic
     base_weights = weights
@@ -661,7 +663,7 @@ def retarget(
         line_solver if handles is None else None,
         probe_key=(mesh, cols, rows, edge, out_width, out_height, coordinates,
                    boundary, upright) if handles is None else None,
-        turning=turning)
+        terms=terms)
     try:
         deformed, weights, matrix, rounds = _solve_without_foldovers(
             grid, coordinates, weights, constraints, float(out_width), float(out_height),
@@ -818,7 +820,7 @@ def _refactoring_solve(
     line_matrix: sp.csr_matrix | None = None,
     solver: ConformalSolver | None = None,
     probe_key: tuple | None = None,
-    turning: sp.csr_matrix | None = None,
+    terms: _TermSum | None = None,
 ) -> _RefactoringSolve:
     """The default ``solve`` of :func:`_solve_without_foldovers`: one solver, factorised on
     the first call and refactorised numerically on the next ones.
@@ -847,10 +849,10 @@ def _refactoring_solve(
         the probe reads with one) is at most the energy's alone. Without a line term or a
         given solver, it also names the pool the solver is taken from and given back to
         (:meth:`_RefactoringSolve.release`).
-    turning : (2V, 2V) real sparse matrix, optional
-        The turning term (:func:`upright_term`), part of every solve's extra term with
-        the line term (their sum keeps one pattern: :class:`_TermSum`); fixed for the
-        job, whatever the fold-over rounds do to the weights and the line term.
+    terms : _TermSum, optional
+        The sum of the line term and the turning term (:func:`upright_term`), every
+        solve's extra term (one pattern); the turning term is fixed for the job, whatever
+        the fold-over rounds do to the weights and the line term. None: no turning term.
 
     Returns
     -------
@@ -859,7 +861,7 @@ def _refactoring_solve(
         :data:`WeightedSolve`).
     """
     return _RefactoringSolve(grid, coordinates, constraints, line_matrix, solver, probe_key,
-                             turning)
+                             terms)
 
 
 class _RefactoringSolve:
@@ -877,10 +879,10 @@ class _RefactoringSolve:
 
     def __init__(self, grid: Mesh, coordinates: str, constraints: Constraints,
                  line_matrix: sp.csr_matrix | None, solver: ConformalSolver | None,
-                 probe_key: tuple | None, turning: sp.csr_matrix | None = None):
+                 probe_key: tuple | None, terms: _TermSum | None = None):
         self._grid, self._coordinates, self._constraints = grid, coordinates, constraints
         self._line_matrix, self._solver, self._probe_key = line_matrix, solver, probe_key
-        self._extra = _TermSum(turning)
+        self._extra = terms if terms is not None else _TermSum(None)
         self._last_extra: sp.csr_matrix | None = None
         self._pooled = solver is None and line_matrix is None and probe_key is not None
         self._first: NDArray[np.float64] | None = None
@@ -1528,13 +1530,14 @@ def _measured_line_term(
     frame: Constraints,
     weights: NDArray[np.float64],
     out_size: tuple[int, int],
-    turning: sp.csr_matrix | None = None,
+    terms: _TermSum | None = None,
 ) -> tuple[sp.csr_matrix, ConformalSolver, LineRemeasure]:
     """:func:`line_term`, the solver of its first solve, and the term's remeasure: the
     term across the segments' images in another solution. Every term they return has the
     same pattern (:class:`~retarget.lines.BendRows`), so a solver refactorises
-    numerically for it (:func:`_refactoring_solve`). ``turning``: the turning term
-    (:func:`upright_term`), part of the first solve's extra term too."""
+    numerically for it (:func:`_refactoring_solve`). ``terms``: the sum with the turning
+    term (:func:`upright_term`) the job's solves share, part of the first one's extra
+    term too."""
     bends = BendRows(grid, segments, coordinates, weight)
     vector = segments[:, 1] - segments[:, 0]
     stretched = (vector.real * out_size[0] / grid.width
@@ -1547,7 +1550,8 @@ def _measured_line_term(
     # Only the directions are read from this solve: the system solved with the result's
     # term has the same null space (the border's) and is probed and checked itself.
     solver = ConformalSolver(conformal_energy_matrix(grid, coordinates, weights), frame,
-                             extra=_TermSum(turning)(bends.matrix(stretched)), probe=False)
+                             extra=(terms or _TermSum(None))(bends.matrix(stretched)),
+                             probe=False)
     return remeasure(solver.solve()), solver, remeasure
 
 
