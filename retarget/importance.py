@@ -7,7 +7,8 @@ of objects stay stiff), mapped to a positive weight
 ``floor + (1 - floor) * importance ** gamma``.
 
 The ``"auto"`` map is led by salient objects (:func:`_objects`: the minimum barrier
-distance from the image border, which leaves background texture of any contrast low);
+distance from the image border in colour and texture strength, which leaves background
+texture of any contrast low);
 colour contrast, edges and fine-grained saliency add detail near those objects only, and
 detected faces are protected on top. The blend before it, which fires on every blade of
 grass, is kept as ``"classic"``.
@@ -764,14 +765,19 @@ def _mean_colour(lab: NDArray[np.uint8]) -> tuple[float, float, float]:
     return cv2.mean(lab)[:3]
 
 
-def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
+def _gradient_magnitude(gray: NDArray[np.uint8]) -> FloatMap:
+    """``|(Sobel x, Sobel y)|`` of ``gray`` (3 x 3 kernels: a unit slope reads 8), float32."""
     g = gray.astype(np.float32)
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
     # Not cv2.magnitude: its SIMD and scalar paths round differently (1 ulp), and which
     # elements take which path varied between calls, so the same image gave maps that
     # differed in the last bit (and a rare output pixel). numpy rounds every op the same.
-    magnitude = np.sqrt(gx * gx + gy * gy)
+    return np.sqrt(gx * gx + gy * gy)
+
+
+def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
+    magnitude = _gradient_magnitude(gray)
     # Spread edges over their neighbourhood: a cell is important if it holds structure.
     smooth = cv2.GaussianBlur(magnitude, (0, 0), max(1.0, 0.01 * max(gray.shape)))
     top = max(_percentile(smooth, 99.0), EDGE_SCALE)
@@ -783,6 +789,15 @@ def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
 #: rather than 128 kept the cue within the fine-grained cue's time, about 2 ms at
 #: 256 x 192 before that cue's kernel was vectorised).
 OBJECT_SIDE = 112
+#: Weight of the texture channel of the barrier distance (:func:`_texture_strength`), in
+#: Lab units per unit of ``log(1 + |gradient|)``, and its blur in pixels of the
+#: :data:`OBJECT_SIDE` copy. Chosen on 96 random scenes of ``bench/lines.py`` (seeds 12-35,
+#: four aspect changes, the warp with ``crop="auto"``): weight 25, 40, 60 at blur 3-5 left
+#: 11-14, 10-11 and 11 objects changed by more than 3% in proportion at 4:3 -> 9:16 (13
+#: without the channel), the worst 1.24-1.37, 1.07-1.10 and 1.73 (1.59). Checked on seeds
+#: 36-89 (the objects over 3%, four aspect changes: 29 without the channel, 13 with it).
+TEXTURE_WEIGHT = 40.0
+TEXTURE_SIGMA = 4.0
 #: Raster passes of the minimum barrier distance transform (three, as Zhang et al.; two
 #: gave the same proportions on bench/objects.py but left more cells bent inwards, which
 #: the Wachspress and Laplace renderers could not invert).
@@ -794,16 +809,19 @@ def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     ICCV 2015), robust to an object that touches one side.
 
     A pixel is background when a path from the border reaches it without crossing a
-    colour barrier: texture of any contrast is connected to the border through its own
-    colours, a whole object is not. The barrier distance is computed from each side
-    separately (Lab, summed over channels) and the largest of the four is dropped, so an
-    object cut by one side is still found from the other three, and a scene whose top
-    and bottom differ (sky, ground) is not taken for an object.
+    barrier of colour or texture strength: texture of any contrast is connected to the
+    border through its own colours, a whole object is not. The barrier distance is
+    computed from each side separately (Lab and :func:`_texture_strength`, summed over
+    channels) and the largest of the four is dropped, so an object cut by one side is
+    still found from the other three, and a scene whose top and bottom differ (sky,
+    ground) is not taken for an object.
     """
     small, _ = working_image(bgr, OBJECT_SIDE)
     lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB).astype(np.float32)
     lab = cv2.GaussianBlur(lab, (0, 0), 1.0)
-    channels = np.ascontiguousarray(lab.transpose(2, 0, 1))
+    texture = _texture_strength(gray, lab.shape[:2])
+    channels = np.ascontiguousarray(
+        np.concatenate([lab.transpose(2, 0, 1), texture[None]], axis=0))
     from retarget import _saliency
 
     per_side = _saliency.barrier_distance_per_side(channels, BARRIER_PASSES)
@@ -813,6 +831,26 @@ def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
         salient = cv2.resize(salient, (gray.shape[1], gray.shape[0]),
                              interpolation=cv2.INTER_LINEAR)
     return salient
+
+
+def _texture_strength(gray: NDArray[np.uint8], shape: tuple[int, int]) -> FloatMap:
+    """``TEXTURE_WEIGHT * log(1 + |gradient|)`` of ``gray`` (Sobel, gray levels per pixel),
+    averaged down to ``shape`` and blurred by :data:`TEXTURE_SIGMA`: a barrier channel
+    that tells a smooth object from a busy background of its mean colour.
+
+    The colour channels are read on a copy shrunk to :data:`OBJECT_SIDE`, where fine
+    texture averages to its mean colour (so it does not wall itself off), and so does an
+    object of that colour: a piece of wooden table on beige gravel had a mean importance
+    of 0.13 and changed by 1.23-1.59 in proportion at four aspect changes (0.27 and
+    1.00-1.10 with this channel). The gradient's strength survives the averaging;
+    its logarithm makes the channel read ratios of texture strength, not the contrast of
+    the texture itself.
+    """
+    magnitude = _gradient_magnitude(gray) / np.float32(8)
+    if magnitude.shape != shape:
+        magnitude = cv2.resize(magnitude, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+    magnitude = cv2.GaussianBlur(magnitude, (0, 0), TEXTURE_SIGMA)
+    return np.float32(TEXTURE_WEIGHT) * np.log1p(magnitude)
 
 
 def _stretched(values: NDArray[np.float32]) -> FloatMap:

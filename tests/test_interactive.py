@@ -72,7 +72,8 @@ def test_update_equals_a_fresh_retarget(photo, change, boundary, mesh):
     assert editor.result.diagnostics["stiffening_rounds"] == 0
     size = SIZE
     if change == "targets":
-        points = [((64, 64), (75, 62)), ((100, 30), (None, 23))]
+        # Moves that fold nothing: new targets alone then refactorise nothing.
+        points = [((64, 64), (72, 61)), ((100, 30), (None, 22))]
     elif change == "sources":
         points = [((50, 70), (40, 66)), ((20, 20), (15, None))]
     else:

@@ -10,7 +10,7 @@ import pytest
 from conftest import bench_module
 from skimage import data
 
-from retarget import _saliency, retarget
+from retarget import _saliency, importance, retarget
 from retarget.importance import (
     DEFAULT_FLOOR,
     MIN_FLOOR,
@@ -90,6 +90,42 @@ def test_objects_cue_separates_an_object_from_textured_backgrounds(background):
     old = importance_map(image, "classic")
     assert objects.importance_contrast(salient, mask) > 3 * objects.importance_contrast(
         old, mask)
+
+
+@pytest.mark.parametrize("background", ["brick", "grass", "gravel"])
+def test_objects_cue_tells_a_smooth_object_from_texture_of_its_colour(background,
+                                                                      monkeypatch):
+    """A plain disk of the background's mean colour: the colour channels, read where the
+    texture has averaged to that colour, cannot see it; the texture channel does."""
+    width, height = 320, 240
+    mask = objects._ellipse(width, height, 150, 125, 55, 45)
+    image = objects.background(background, width, height)
+    image[mask] = np.round(image[~mask].reshape(-1, 3).mean(axis=0)).astype(np.uint8)
+    salient = importance_map(image, "objects")
+    assert objects.importance_contrast(salient, mask) > 20
+    assert salient[mask].mean() > 0.5
+    monkeypatch.setattr(importance, "TEXTURE_WEIGHT", 0.0)
+    colour_only = importance_map(image, "objects")
+    assert objects.importance_contrast(colour_only, mask) < 2
+
+
+def test_texture_strength_is_zero_on_flat_images_and_reads_ratios():
+    """log(1 + |gradient|): a flat image gives 0; doubling a texture's contrast raises the
+    channel everywhere by less than TEXTURE_WEIGHT * log 2, and on a strong texture by
+    nearly that, whatever the texture's own contrast."""
+    flat = np.full((96, 128), 77, np.uint8)
+    assert not importance._texture_strength(flat, (42, 56)).any()
+    texture = objects._gray_texture("gravel", 128, 96, 0.6)
+    centred = texture - texture.mean()
+    for contrast in (40, 80):
+        low = np.round(127 + contrast * centred).astype(np.uint8)
+        high = np.round(127 + 2 * contrast * centred).astype(np.uint8)
+        assert (127 + 2 * contrast * centred).max() < 255  # no clipping
+        gain = (importance._texture_strength(high, (42, 56))
+                - importance._texture_strength(low, (42, 56)))
+        bound = importance.TEXTURE_WEIGHT * np.log(2)
+        assert gain.max() < bound
+        assert np.median(gain) > 0.7 * bound
 
 
 def test_objects_cue_finds_an_object_cut_by_the_border():

@@ -356,7 +356,8 @@ def test_the_next_job_of_a_geometry_skips_the_condition_probe(monkeypatch):
     monkeypatch.setattr(solve, "_condition_probe", counted)
     monkeypatch.setattr(pipeline, "_PROBES", LockedLRU(pipeline.GEOMETRY_CACHE_SIZE))
     first = cv2.resize(data.coffee(), (240, 160), interpolation=cv2.INTER_AREA)
-    second = cv2.resize(data.chelsea(), (240, 160), interpolation=cv2.INTER_AREA)
+    # A job without fold-over rounds (a round's weights may need a probe of their own).
+    second = cv2.resize(data.rocket(), (240, 160), interpolation=cv2.INTER_AREA)
     retarget(first, aspect="1:1", crop="none")
     assert probes
     probes.clear()

@@ -260,15 +260,15 @@ def test_a_line_through_an_object_changes_it_by_at_most_a_hundredth(slanted):
 
 def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bows(
         monkeypatch):
-    """bench/lines.py's random scene 1 at 320 x 320 -> 16:9 (lines away from and near two
-    disks). Measured across the lines' images under the plain stretch, the warp turns
-    them and their uneven stretch shows across: 4.7 px at most (6.3 before the objects'
-    boost and the weight of 4096); measured across their images in a first solve
-    (line_term), 1.2 px, with the weights the fold-over rounds end with. The rounds
-    measure it again across the images in the solution before each, and a last solve
-    across the images in the answer of the rounds (0.9 px after 4 rounds and that
-    step; 1.45 after 6 with the first solve's term throughout): the pipeline's answer
-    is the solve with the last such term."""
+    """bench/lines.py's random scene 9 at 320 x 320 -> 16:9 (two lines through a disk).
+    Measured across the lines' images under the plain stretch, the warp turns them and
+    their uneven stretch shows across: 3.1 px at most; measured across their images in a
+    first solve (line_term), 1.4 px, with the weights the fold-over rounds end with. The
+    rounds measure it again across the images in the solution before each, and a last
+    solve across the images in the answer of the rounds (0.5 px after 2 rounds and that
+    step): the pipeline's answer is the solve with the last such term. (Scene 1, used
+    before the importance's texture channel, now takes one round: 4.7, 1.2 and 0.9 px
+    after 4 rounds then.)"""
     from conftest import bench_module
 
     from retarget import pipeline
@@ -287,7 +287,7 @@ def test_the_term_measured_on_the_first_solve_straightens_what_the_plain_one_bow
         return answer
 
     monkeypatch.setattr(pipeline._RefactoringSolve, "__call__", recorded)
-    _, image, _, _ = next(bench_module("lines").random_scenes(320, 320, range(1, 2)))
+    _, image, _, _ = next(bench_module("lines").random_scenes(320, 320, range(9, 10)))
     # The paper's energy with the line term (no turning term), as solved again below.
     result = run(image, aspect="16:9", crop="none", lines="auto", upright=0)
     rounds = result.diagnostics["stiffening_rounds"]
@@ -389,6 +389,10 @@ def test_the_lines_of_a_large_input_are_detected_at_their_own_scale(monkeypatch)
     rng = np.random.default_rng(3)
     noise = rng.normal(128, 18, (900, 1200)).astype(np.float32)
     image = np.clip(cv2.GaussianBlur(noise, (0, 0), 1.5), 0, 255).astype(np.uint8)
+    # A dark disk below the line: alone on the plain field the line would be the scene's
+    # one object (the importance's texture channel reads its gradient), and a segment
+    # inside an object is left to the weights (test_a_line_alone_on_a_plain_field_...).
+    cv2.circle(image, (800, 620), 150, 40, -1)
     cv2.line(image, (100, 300), (1100, 330), 230, 3, cv2.LINE_AA)
     drawn = (100 + 300j, 1100 + 330j)
 
@@ -406,6 +410,23 @@ def test_the_lines_of_a_large_input_are_detected_at_their_own_scale(monkeypatch)
     # Read on the 256 px working map, where the 3 px line is 0.6 px wide, it is lost.
     monkeypatch.setattr(lines, "DETECTION_SCALE", 0.0)
     assert coverage(run(image, aspect="1:1", lines="auto", crop="none")) < 0.5
+
+
+def test_a_line_alone_on_a_plain_field_is_an_object_and_stays_straight():
+    """A thin segment that touches no side of a plain field walls itself off in the
+    importance's texture channel: it is the scene's object, so lines="auto" leaves it to
+    the weights (no segment kept), and they keep it straight at every aspect change."""
+    rng = np.random.default_rng(3)
+    noise = rng.normal(128, 18, (450, 600)).astype(np.float32)
+    image = np.clip(cv2.GaussianBlur(noise, (0, 0), 1.5), 0, 255).astype(np.uint8)
+    cv2.line(image, (50, 150), (550, 165), 230, 2, cv2.LINE_AA)
+    drawn = np.array([[50.5 + 150.5j, 550.5 + 165.5j]])
+    for aspect in ("1:1", "9:16", "16:9"):
+        result = run(image, aspect=aspect, lines="auto", crop="none")
+        assert result.lines.shape == (0, 2)
+        assert result.importance[round(157.5 * result.importance.shape[0] / 450),
+                                 result.importance.shape[1] // 2] > 0.9
+        assert line_bending(result.mesh, result.deformed, drawn)[0] < 0.5
 
 
 @pytest.mark.parametrize("shape", [(2, 3, 3), (3, 2), (5, 8, 3), (6, 12)])
