@@ -7,7 +7,8 @@ Each photo (skimage.data) is shrunk as the pipeline shrinks a 1 MP 4:3 photo (lo
 256). Prints the median time of every cue, the salient-object cue's against the
 fine-grained cue's (issue: it must cost no more; set when the fine-grained cue took about
 2 ms here, before its kernel was vectorised, since when the ratio is about 2 with the
-salient-object cue unchanged), and of ``fine_grained_saliency`` (numba) next to
+salient-object cue unchanged, 2.2-2.8 since the cue's texture channel: 1.9 -> 2.7 ms),
+and of ``fine_grained_saliency`` (numba) next to
 OpenCV's ``computeSaliency`` on the same image, with their ratio and whether the two maps
 are equal bit for bit.
 """
