@@ -21,6 +21,7 @@ megapixel photo thus pays for a quarter-megapixel analysis.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -577,11 +578,14 @@ def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, 
     bgr, gray = _as_bgr_and_gray(small)
     blend = np.zeros(gray.shape, dtype=np.float32)
     total = 0.0
+    # The objects' texture channel and the edges cue read the same gradient: made once.
+    gradient = (_gradient_magnitude(gray) if weights.get("objects", 0.0) > 0
+                and weights.get("edges", 0.0) > 0 else None)
     cues = {"spectral_residual": _spectral_residual, "fine_grained": _fine_grained,
-            "contrast": _contrast, "edges": _edges}
+            "contrast": _contrast, "edges": functools.partial(_edges, gradient=gradient)}
     near = None
     if weights.get("objects", 0.0) > 0:
-        salient = _objects(bgr, gray)
+        salient = _objects(bgr, gray, gradient)
         blend += np.float32(weights["objects"]) * salient
         total += weights["objects"]
         near = _near_objects(salient)
@@ -776,8 +780,11 @@ def _gradient_magnitude(gray: NDArray[np.uint8]) -> FloatMap:
     return np.sqrt(gx * gx + gy * gy)
 
 
-def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
-    magnitude = _gradient_magnitude(gray)
+def _edges(bgr: NDArray[np.uint8], gray: NDArray[np.uint8],
+           gradient: FloatMap | None = None) -> FloatMap:
+    """Blurred gradient magnitude (``gradient``: :func:`_gradient_magnitude` of ``gray``,
+    made if None), scaled by its 99th percentile or :data:`EDGE_SCALE`."""
+    magnitude = _gradient_magnitude(gray) if gradient is None else gradient
     # Spread edges over their neighbourhood: a cell is important if it holds structure.
     smooth = cv2.GaussianBlur(magnitude, (0, 0), max(1.0, 0.01 * max(gray.shape)))
     top = max(_percentile(smooth, 99.0), EDGE_SCALE)
@@ -804,7 +811,8 @@ TEXTURE_SIGMA = 4.0
 BARRIER_PASSES = 3
 
 
-def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
+def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8],
+             gradient: FloatMap | None = None) -> FloatMap:
     """Salient objects by the minimum barrier distance from the image border (Zhang et al.,
     ICCV 2015), robust to an object that touches one side.
 
@@ -814,12 +822,14 @@ def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     computed from each side separately (Lab and :func:`_texture_strength`, summed over
     channels) and the largest of the four is dropped, so an object cut by one side is
     still found from the other three, and a scene whose top and bottom differ (sky,
-    ground) is not taken for an object.
+    ground) is not taken for an object. ``gradient``: :func:`_gradient_magnitude` of
+    ``gray``, made if None.
     """
     small, _ = working_image(bgr, OBJECT_SIDE)
     lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB).astype(np.float32)
     lab = cv2.GaussianBlur(lab, (0, 0), 1.0)
-    texture = _texture_strength(gray, lab.shape[:2])
+    texture = _texture_strength(
+        _gradient_magnitude(gray) if gradient is None else gradient, lab.shape[:2])
     channels = np.ascontiguousarray(
         np.concatenate([lab.transpose(2, 0, 1), texture[None]], axis=0))
     from retarget import _saliency
@@ -833,9 +843,10 @@ def _objects(bgr: NDArray[np.uint8], gray: NDArray[np.uint8]) -> FloatMap:
     return salient
 
 
-def _texture_strength(gray: NDArray[np.uint8], shape: tuple[int, int]) -> FloatMap:
-    """``TEXTURE_WEIGHT * log(1 + |gradient|)`` of ``gray`` (Sobel, gray levels per pixel),
-    averaged down to ``shape`` and blurred by :data:`TEXTURE_SIGMA`: a barrier channel
+def _texture_strength(gradient: FloatMap, shape: tuple[int, int]) -> FloatMap:
+    """``TEXTURE_WEIGHT * log(1 + |gradient| / 8)`` (``gradient``: the image's
+    :func:`_gradient_magnitude`, so gray levels per pixel), averaged down to ``shape`` and
+    blurred by :data:`TEXTURE_SIGMA`: a barrier channel
     that tells a smooth object from a busy background of its mean colour.
 
     The colour channels are read on a copy shrunk to :data:`OBJECT_SIDE`, where fine
@@ -846,7 +857,7 @@ def _texture_strength(gray: NDArray[np.uint8], shape: tuple[int, int]) -> FloatM
     its logarithm makes the channel read ratios of texture strength, not the contrast of
     the texture itself.
     """
-    magnitude = _gradient_magnitude(gray) / np.float32(8)
+    magnitude = gradient / np.float32(8)
     if magnitude.shape != shape:
         magnitude = cv2.resize(magnitude, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
     magnitude = cv2.GaussianBlur(magnitude, (0, 0), TEXTURE_SIGMA)

@@ -113,16 +113,18 @@ def test_texture_strength_is_zero_on_flat_images_and_reads_ratios():
     """log(1 + |gradient|): a flat image gives 0; doubling a texture's contrast raises the
     channel everywhere by less than TEXTURE_WEIGHT * log 2, and on a strong texture by
     nearly that, whatever the texture's own contrast."""
+    def strength(image):
+        return importance._texture_strength(importance._gradient_magnitude(image), (42, 56))
+
     flat = np.full((96, 128), 77, np.uint8)
-    assert not importance._texture_strength(flat, (42, 56)).any()
+    assert not strength(flat).any()
     texture = objects._gray_texture("gravel", 128, 96, 0.6)
     centred = texture - texture.mean()
     for contrast in (40, 80):
         low = np.round(127 + contrast * centred).astype(np.uint8)
         high = np.round(127 + 2 * contrast * centred).astype(np.uint8)
         assert (127 + 2 * contrast * centred).max() < 255  # no clipping
-        gain = (importance._texture_strength(high, (42, 56))
-                - importance._texture_strength(low, (42, 56)))
+        gain = strength(high) - strength(low)
         bound = importance.TEXTURE_WEIGHT * np.log(2)
         assert gain.max() < bound
         assert np.median(gain) > 0.7 * bound
