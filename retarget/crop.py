@@ -28,7 +28,8 @@ each is scored by
 and the lowest score wins. The window is chosen in the source, where objects have
 their own shape: it is the run of columns (or rows) that loses the least importance
 without a cut within half a cell of a pixel of an object (importance at least
-:data:`OBJECT_LEVEL`) or of a protected region, and, for ``"auto"``, losing at most
+:data:`OBJECT_LEVEL`, less its parts narrower than about a cell: :func:`solid_mask`) or
+of a protected region, and, for ``"auto"``, losing at most
 :data:`LOST_LIMIT`. The warp alone is always a candidate, so it is the fallback. Ties in
 the window's position go to the centre, so an image of uniform importance is cut
 symmetrically or not at all.
@@ -58,6 +59,7 @@ __all__ = [
     "OBJECT_LEVEL",
     "check_crop",
     "cut_fractions",
+    "solid_mask",
     "source_window",
     "warp_score",
 ]
@@ -68,6 +70,12 @@ AUTO_MAX_CUT = 0.5
 MAX_CUT = 0.5
 #: Importance from which a face counts as part of an object: never cut through.
 OBJECT_LEVEL = 0.5
+#: Radius, in cells, of the disk that opens the objects' mask (:func:`solid_mask`): parts
+#: of objects narrower than about a cell (a line drawn across the image, a wire, a pole)
+#: may be cut through.
+SOLID_OPENING = 0.5
+#: Pieces of the opened mask smaller than this many cells' area count as no object.
+SOLID_MIN_CELLS = 4.0
 #: Largest fraction of the importance ``crop="auto"`` may cut away.
 LOST_LIMIT = 0.10
 #: Weights of the score (see the module notes).
@@ -120,6 +128,46 @@ def cut_fractions(crop: str | float, source_length: float, target_length: float)
     if most <= 1e-9:
         return np.zeros(0)
     return most * np.asarray(CANDIDATES)
+
+
+def solid_mask(importance: NDArray[np.float32], protected: NDArray[np.float32],
+               cell_pixels: float) -> NDArray[np.bool_]:
+    """Where no cut may pass: objects (importance at least :data:`OBJECT_LEVEL`) without
+    their parts narrower than about a cell, and every protected pixel.
+
+    A long thin salient structure, such as a horizon or a pole drawn in a contrasting
+    colour, spans the squeezed axis: counted whole, it blocks every window, and the warp
+    alone must squeeze it with the rest. Cutting across it only shortens it, which keeps
+    its shape; a compact object cut through loses its shape. So the objects' mask is
+    opened (eroded, then dilated) by a disk of :data:`SOLID_OPENING` cells in radius,
+    which removes what is narrower than the disk and keeps the outline of the rest, and
+    the pieces left smaller than :data:`SOLID_MIN_CELLS` cells (where such a line
+    thickens) are dropped. Protected regions (faces, the user's mask) count whole.
+
+    Parameters
+    ----------
+    importance, protected : (r, c) float32 arrays
+        The importance map and the protection of the same pixels.
+    cell_pixels : float
+        A mesh cell's edge in map pixels.
+
+    Returns
+    -------
+    (r, c) bool array
+    """
+    import cv2  # here: a batch's parent process imports this module for check_crop alone
+
+    objects = (importance >= OBJECT_LEVEL).astype(np.uint8)
+    radius = round(SOLID_OPENING * cell_pixels)
+    if radius >= 1:
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        objects = cv2.morphologyEx(objects, cv2.MORPH_OPEN, disk,
+                                   borderType=cv2.BORDER_REPLICATE)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(objects, connectivity=8)
+    small = stats[:, cv2.CC_STAT_AREA] < SOLID_MIN_CELLS * cell_pixels**2
+    small[0] = True  # the background
+    objects = ~small[labels]
+    return objects | (protected > 0)
 
 
 def source_window(

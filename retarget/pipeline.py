@@ -53,6 +53,7 @@ from retarget.crop import (
     OBJECT_LEVEL,
     check_crop,
     cut_fractions,
+    solid_mask,
     source_window,
     warp_score,
 )
@@ -168,9 +169,10 @@ class RetargetResult:
         Seconds per stage: ``importance``, ``mesh`` (the mesh, its boundary constraints
         and the face weights), ``solve`` (with ``lines="auto"``, including ``lines``: the
         segments' detection and bending term; and the crop candidates tried and not
-        kept), ``crop`` (when cropped: the candidates, the window's own stages being the
-        others), ``render``, ``total``. Unless ``threads=1`` the mesh is built while the
-        importance is computed, so ``total`` is less than the sum.
+        kept), ``crop`` (when cropped: the solves of the candidate windows, the one kept
+        among them; ``solve`` is then the warp alone's), ``render``, ``total``. Unless
+        ``threads=1`` the mesh is built while the importance is computed, so ``total`` is
+        less than the sum.
     diagnostics : dict
         ``flipped_faces`` (count), ``overlapping_faces`` (count of faces of positive
         area that may overlap others: they intersect themselves, wind around a vertex or
@@ -690,8 +692,13 @@ def retarget(
                            (out_width, out_height), options, found)
         seconds = time.perf_counter() - tic
         if cropped is not None:
-            cropped.timings["crop"] = seconds
-            cropped.timings["total"] = time.perf_counter() - started
+            # The job's own stages (the whole input's importance and mesh, the warp
+            # alone's solve), the candidates' solves, and the render of the window kept.
+            render_seconds = cropped.timings["render"]
+            cropped.timings.clear()
+            cropped.timings.update(timings, crop=seconds - render_seconds,
+                                   render=render_seconds,
+                                   total=time.perf_counter() - started)
             return cropped
         timings["solve"] += seconds  # the crop candidates tried and not kept
 
@@ -1220,7 +1227,7 @@ def _cropped(
         grid, importance, pixel_faces), scale)
     if best_score < GOOD_ENOUGH:
         return None
-    solid = (importance >= OBJECT_LEVEL) | (layers.protected > 0)
+    solid = solid_mask(importance, layers.protected, grid.edge * importance.shape[1] / cols)
     profile = importance.sum(axis=axis).astype(np.float64)
     solid_lines = solid.any(axis=axis)
     map_length = importance.shape[1 - axis]

@@ -2,6 +2,7 @@
 and the crop parameter at the library's boundary."""
 
 import dataclasses
+import time
 import warnings
 
 import cv2
@@ -20,6 +21,7 @@ from retarget.crop import (
     SHRINK_WEIGHT,
     check_crop,
     cut_fractions,
+    solid_mask,
     source_window,
     warp_score,
 )
@@ -77,6 +79,58 @@ def test_warp_score_is_zero_for_a_similarity_and_counts_shrinking():
     assert warp_score(mesh, stretched, importance, 1.0) > 0.9  # sigma ratio 2
 
 
+def test_solid_mask_keeps_compact_objects_and_drops_thin_ones():
+    """The opening: a disk stays solid over its whole extent, a line narrower than a cell
+    and a speck under a few cells' area do not block a cut; protection counts whole."""
+    rows, cols, cell = 120, 160, 6.0
+    y, x = np.mgrid[:rows, :cols]
+    importance = np.zeros((rows, cols), np.float32)
+    disk = (x - 50) ** 2 + (y - 60) ** 2 <= 20**2
+    importance[disk] = 0.9
+    importance[30:34, :] = 0.8  # a line 4 px wide across the whole map
+    importance[100:103, 120:123] = 1.0  # a speck
+    protected = np.zeros_like(importance)
+    protected[90:92, 5:155] = 1.0  # a thin protected band stays
+    solid = solid_mask(importance, protected, cell)
+    # The disk: within it, missing at most a few rim pixels, over the same rows.
+    assert not (solid & ~disk & ~protected.astype(bool)).any()
+    assert (disk & ~solid).sum() <= 0.01 * disk.sum()
+    assert np.array_equal(solid[:80].any(axis=1), disk[:80].any(axis=1))
+    assert solid[90:92, 5:155].all()
+    assert not solid[30:34].any()  # the line is gone, even where it meets nothing
+    # With no opening (cells under a pixel) the thin line stays; inputs unchanged.
+    before = importance.copy()
+    assert solid_mask(importance, protected, 0.4)[31].all()
+    assert np.array_equal(importance, before)
+
+
+def test_a_thin_salient_line_across_the_image_does_not_block_the_crop():
+    """A bright line spanning the squeezed axis is an object to the importance (it stands
+    out of the texture) but a cut across it only shortens it: the crop is taken and the
+    compact object stays whole and less squeezed than by the warp alone (before the
+    mask's opening every window cut the line: no crop, the ellipse 1.024 in proportion
+    against 1.013 with the crop)."""
+    width, height = objects.input_shape("16:9", 480)
+    scene = next(s for s in objects.scenes(width, height) if s.name == "ellipse/grass")
+    image = scene.image.copy()
+    # Short of the sides, as a drawn line: one that touches them is background to the cue.
+    cv2.line(image, (width // 30, height // 5), (width - width // 30, height // 5),
+             (255, 255, 255), 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = retarget(image, aspect="9:16")
+        alone = retarget(image, aspect="9:16", crop="none")
+    line_row = round(height / 5 * result.importance.shape[0] / height)
+    assert np.mean(result.importance[line_row] >= 0.5) > 0.8  # the line is salient across
+    assert result.diagnostics["crop"] > 0
+    labels = objects.label_image(dataclasses.replace(scene, image=image))
+    kept = objects.warped_labels(result, labels)
+    assert kept.any() and not (kept[:, 0].any() or kept[:, -1].any())  # whole
+    change = objects.proportion_change(labels == 1, kept == 1)
+    squeezed = objects.proportion_change(labels == 1, objects.warped_labels(alone, labels) == 1)
+    assert change < squeezed - 0.005
+
+
 def test_uniform_importance_is_cropped_symmetrically_or_not_at_all():
     image = np.random.default_rng(2).integers(0, 255, (240, 320, 3), dtype=np.uint8)
     for crop in (0.3, "auto"):
@@ -117,6 +171,39 @@ def test_auto_crop_keeps_objects_whole_and_large(source, target):
     assert both.area_kept[0] >= 0.55 and both.area_kept[0] > warp.area_kept[0] + 0.05
     assert both.changes[0] < 1.03
     assert result.importance_lost < 0.1
+
+
+def test_a_cropped_results_timings_are_the_jobs_stages(monkeypatch):
+    """When a window is kept, ``importance``, ``mesh`` and ``solve`` are the whole job's
+    (not the kept candidate's, whose importance is the map's window, computed by
+    nobody), ``crop`` the candidates' solves without the render, so the stages add up
+    to at most the total in a sequential call. Known delays in the two stages make it
+    certain."""
+    delay = 0.05
+    real_layers, real_rendered = pipeline.importance_layers, pipeline._rendered
+
+    def slow_layers(image, method="auto", **options):
+        if method != "none":
+            time.sleep(delay)
+        return real_layers(image, method, **options)
+
+    def slow_rendered(*args, **options):
+        time.sleep(delay)
+        return real_rendered(*args, **options)
+
+    monkeypatch.setattr(pipeline, "importance_layers", slow_layers)
+    monkeypatch.setattr(pipeline, "_rendered", slow_rendered)
+    width, height = objects.input_shape("16:9", 320)
+    scene = next(s for s in objects.scenes(width, height) if s.name == "disk/brick")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = retarget(scene.image, aspect="9:16", threads=1)
+    timings = result.timings
+    assert result.diagnostics["crop"] > 0
+    assert set(timings) == {"importance", "mesh", "solve", "crop", "render", "total"}
+    assert timings["importance"] >= delay and timings["render"] >= delay
+    stages = sum(v for key, v in timings.items() if key != "total")
+    assert stages <= timings["total"]
 
 
 def test_cut_fractions():
