@@ -15,6 +15,7 @@ windows cutting the most allowed fraction ``k`` of the squeezed axis and half of
 each is scored by
 
     distortion + SHRINK_WEIGHT * shrinking + LOST_WEIGHT * lost + CUT_WEIGHT * k
+        [+ line_score]
 
 - *distortion*: the importance-weighted mean of ``sigma_max / sigma_min - 1`` over the
   faces (:func:`retarget.energy.face_distortion`);
@@ -23,12 +24,16 @@ each is scored by
   conformal map may keep a shape by shrinking it, since the energy does not penalise a
   uniform scale);
 - *lost*: the fraction of the importance map's total outside the window;
-- ``k`` itself, so that nothing is cut for nothing,
+- ``k`` itself, so that nothing is cut for nothing;
+- with ``lines="auto"``, ``LINE_WEIGHT`` times the kept lines' bending beyond
+  :data:`LINE_ALLOWANCE` per unit of their length (:func:`line_score`): where the
+  fold-over rounds of the warp alone had to give the lines up, a window that keeps
+  them straight wins,
 
 and the lowest score wins. The window is chosen in the source, where objects have
 their own shape: it is the run of columns (or rows) that loses the least importance
 without a cut within half a cell of a pixel of an object (importance at least
-:data:`OBJECT_LEVEL`, less its parts narrower than about a cell: :func:`solid_mask`) or
+:data:`OBJECT_LEVEL`, less its parts narrower than 1.5 cells: :func:`solid_mask`) or
 of a protected region, and, for ``"auto"``, losing at most
 :data:`LOST_LIMIT`. The warp alone is always a candidate, so it is the fallback. Ties in
 the window's position go to the centre, so an image of uniform importance is cut
@@ -45,7 +50,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from retarget.coordinates import signed_area
 from retarget.mesh import Mesh
@@ -59,6 +64,7 @@ __all__ = [
     "OBJECT_LEVEL",
     "check_crop",
     "cut_fractions",
+    "line_score",
     "solid_mask",
     "source_window",
     "warp_score",
@@ -71,9 +77,12 @@ MAX_CUT = 0.5
 #: Importance from which a face counts as part of an object: never cut through.
 OBJECT_LEVEL = 0.5
 #: Radius, in cells, of the disk that opens the objects' mask (:func:`solid_mask`): parts
-#: of objects narrower than about a cell (a line drawn across the image, a wire, a pole)
-#: may be cut through.
-SOLID_OPENING = 0.5
+#: of objects narrower than about one and a half cells (a line drawn across the image, a
+#: wire, a pole) may be cut through. On 189 random bench/lines.py scenes at 400 px and
+#: four aspect changes, objects changed by over 3% in proportion 34 (before) -> 28 (0.5)
+#: -> 26 (0.75), the worst 1.230 -> 1.230 -> 1.176; 1.0 cut the camera's tripod and
+#: squashed the man at 9:16.
+SOLID_OPENING = 0.75
 #: Pieces of the opened mask smaller than this many cells' area count as no object.
 SOLID_MIN_CELLS = 4.0
 #: Largest fraction of the importance ``crop="auto"`` may cut away.
@@ -133,7 +142,7 @@ def cut_fractions(crop: str | float, source_length: float, target_length: float)
 def solid_mask(importance: NDArray[np.float32], protected: NDArray[np.float32],
                cell_pixels: float) -> NDArray[np.bool_]:
     """Where no cut may pass: objects (importance at least :data:`OBJECT_LEVEL`) without
-    their parts narrower than about a cell, and every protected pixel.
+    their parts narrower than about 1.5 cells, and every protected pixel.
 
     A long thin salient structure, such as a horizon or a pole drawn in a contrasting
     colour, spans the squeezed axis: counted whole, it blocks every window, and the warp
@@ -245,3 +254,39 @@ def warp_score(mesh: Mesh, deformed: NDArray[np.complex128],
                       / w.sum())
     return mean_distortion + SHRINK_WEIGHT * shrinking
 
+
+
+#: Bending of a kept line (output pixels) that costs nothing in :func:`line_score`: what
+#: a line may deviate and still count as straight (``bench/lines.py``'s target).
+LINE_ALLOWANCE = 1.0
+#: Weight of :func:`line_score` in a candidate's score: a bow of a 25th of the lines'
+#: length costs 0.16, as much as squashing the important content by that much. 4 and 12
+#: gave the same results on the 108 held-out cases of ``bench/lines.py`` (640 px,
+#: ``crop="auto"``): lines over 1 px 16 -> 13 of 257, the worst 21.7 -> 2.0 px, at 1 MP
+#: 24 -> 23 of 288 (worst 10.1 -> 4.4), the objects the same; seeds 36-59 unchanged.
+LINE_WEIGHT = 4.0
+
+
+def line_score(bending: ArrayLike, lengths: ArrayLike) -> float:
+    """The kept lines' bending beyond :data:`LINE_ALLOWANCE`, per unit of their length,
+    times :data:`LINE_WEIGHT`.
+
+    Parameters
+    ----------
+    bending : (N,) float array
+        Each line's largest deviation from its chord in the output, pixels
+        (:func:`retarget.lines.line_bending`).
+    lengths : (N,) float array
+        Each line's length in the output, pixels.
+
+    Returns
+    -------
+    float
+        ``LINE_WEIGHT * sum(max(bending - LINE_ALLOWANCE, 0)) / sum(lengths)``; 0 without
+        lines.
+    """
+    bending = np.asarray(bending, dtype=np.float64)
+    if bending.size == 0:
+        return 0.0
+    excess = np.maximum(bending - LINE_ALLOWANCE, 0.0)
+    return LINE_WEIGHT * float(excess.sum() / max(float(np.sum(lengths)), 1e-12))

@@ -53,6 +53,7 @@ from retarget.crop import (
     OBJECT_LEVEL,
     check_crop,
     cut_fractions,
+    line_score,
     solid_mask,
     source_window,
     warp_score,
@@ -689,7 +690,8 @@ def retarget(
                        accuracy=accuracy, threads=threads, lines=lines,
                        line_min_length=line_min_length, line_weight=line_weight)
         cropped = _cropped(source, crop_mode, grid, deformed, layers, pixel_faces,
-                           (out_width, out_height), options, found)
+                           (out_width, out_height), options, found,
+                           (bending, _output_lengths(segments, grid, out_width, out_height)))
         seconds = time.perf_counter() - tic
         if cropped is not None:
             # The job's own stages (the whole input's importance and mesh, the warp
@@ -1209,11 +1211,14 @@ def _cropped(
     out_size: tuple[int, int],
     options: dict[str, Any],
     found: tuple[NDArray[np.complex128], tuple[int, int]] | None = None,
+    lines: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> RetargetResult | None:
     """The best crop-and-warp result if it scores better than the warp alone (``grid``,
     ``deformed``), else None (:mod:`retarget.crop`). ``found``: the segments
     :func:`_detected_segments` found in the whole input (``lines="auto"``), which every
-    candidate window takes its part of."""
+    candidate window takes its part of; ``lines``: the warp alone's kept segments'
+    bending and output lengths, scored with every candidate's own
+    (:func:`~retarget.crop.line_score`)."""
     rows, cols = source.shape[:2]
     out_width, out_height = out_size
     axis = 0 if out_width / cols < out_height / rows else 1
@@ -1225,6 +1230,8 @@ def _cropped(
         return None
     best_score = warp_score(grid, deformed, mean_importance_per_face(
         grid, importance, pixel_faces), scale)
+    if lines is not None:
+        best_score += line_score(*lines)
     if best_score < GOOD_ENOUGH:
         return None
     solid = solid_mask(importance, layers.protected, grid.edge * importance.shape[1] / cols)
@@ -1263,7 +1270,9 @@ def _cropped(
             _SOLVE_ONLY.reset(token)
         score = (warp_score(result.mesh, result.deformed, mean_importance_per_face(
             result.mesh, result.importance), scale) + LOST_WEIGHT * window[1]
-            + CUT_WEIGHT * float(cut))
+            + CUT_WEIGHT * float(cut)
+            + line_score(result.line_bending, _output_lengths(
+                result.lines, result.mesh, out_width, out_height)))
         if score < best_score:
             best_score, best = score, (result, start, stop, window[1])
     if best is None:
@@ -1291,6 +1300,14 @@ def _cropped(
         crop_window=window_box, importance_lost=float(lost), diagnostics=diagnostics,
         timings=dict(result.timings), lines=result.lines + offset,
     )
+
+
+def _output_lengths(segments: NDArray[np.complex128], grid: Mesh, out_width: float,
+                    out_height: float) -> NDArray[np.float64]:
+    """Each segment's length under the plain stretch of ``grid``'s rectangle onto the
+    output, pixels."""
+    vector = segments[:, 1] - segments[:, 0] if segments.size else np.zeros(0, complex)
+    return np.hypot(vector.real * out_width / grid.width, vector.imag * out_height / grid.height)
 
 
 def _window_segments(

@@ -15,12 +15,15 @@ import retarget.pipeline as pipeline
 from retarget import retarget
 from retarget.crop import (
     CUT_WEIGHT,
+    LINE_ALLOWANCE,
+    LINE_WEIGHT,
     LOST_LIMIT,
     LOST_WEIGHT,
     SHRINK_TOLERANCE,
     SHRINK_WEIGHT,
     check_crop,
     cut_fractions,
+    line_score,
     solid_mask,
     source_window,
     warp_score,
@@ -129,6 +132,33 @@ def test_a_thin_salient_line_across_the_image_does_not_block_the_crop():
     change = objects.proportion_change(labels == 1, kept == 1)
     squeezed = objects.proportion_change(labels == 1, objects.warped_labels(alone, labels) == 1)
     assert change < squeezed - 0.005
+
+
+def test_line_score_counts_only_the_bending_beyond_the_allowance():
+    assert line_score(np.zeros(0), np.zeros(0)) == 0.0
+    assert line_score([0.3, LINE_ALLOWANCE], [200.0, 300.0]) == 0.0
+    lengths = [200.0, 300.0]
+    one = line_score([LINE_ALLOWANCE + 5.0, 0.0], lengths)
+    assert one == pytest.approx(LINE_WEIGHT * 5.0 / 500.0)
+    # Linear in the excess, whichever line bends.
+    assert line_score([0.0, LINE_ALLOWANCE + 10.0], lengths) == pytest.approx(2 * one)
+
+
+def test_a_crop_that_keeps_the_lines_straight_beats_a_warp_that_gave_them_up():
+    """bench/lines.py's scene 21 at 4:3 -> 9:16 (640 px): the warp alone with the line
+    term folds over until its rounds give the lines up (22 rounds, a line 22.7 px off
+    straight), and scored on the objects alone it beat every window; with the kept
+    lines' bending in the score the quarter cut wins, and the lines stay within 2 px."""
+    lines_bench = bench_module("lines")
+    width, height = objects.input_shape("4:3", 640)
+    (_, image, _, _), = lines_bench.random_scenes(width, height, range(21, 22))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        alone = retarget(image, aspect="9:16", lines="auto", crop="none")
+        result = retarget(image, aspect="9:16", lines="auto")
+    assert alone.line_bending.max() > 10
+    assert result.diagnostics["crop"] > 0
+    assert result.line_bending.size and result.line_bending.max() < 2.5
 
 
 def test_uniform_importance_is_cropped_symmetrically_or_not_at_all():
