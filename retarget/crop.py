@@ -85,8 +85,14 @@ OBJECT_LEVEL = 0.5
 SOLID_OPENING = 0.75
 #: Pieces of the opened mask smaller than this many cells' area count as no object.
 SOLID_MIN_CELLS = 4.0
-#: Largest fraction of the importance ``crop="auto"`` may cut away.
-LOST_LIMIT = 0.10
+#: Largest fraction of the importance ``crop="auto"`` may cut away (the score weighs what
+#: is lost below it, :data:`LOST_WEIGHT`). 0.1 before: a uniform texture (grass, gravel,
+#: brick) never lost little enough to be cut, so it was squashed by the whole change;
+#: with 0.2 it is cut by a fifth at 9:16, 16:9 and 21:9, and on random bench/lines.py
+#: scenes the objects changed by over 3% in proportion 14 -> 11 of 189 (640 px), 26 -> 25
+#: (400 px), 17 -> 16 of 120 (400 px, seeds 60-89), every changed scene better; the
+#: photos of skimage.data at five aspects and bench/crop.py cut the same.
+LOST_LIMIT = 0.2
 #: Weights of the score (see the module notes).
 SHRINK_WEIGHT = 0.5
 #: Shrinking of important faces (area lost) that costs nothing: a moderate change

@@ -175,6 +175,19 @@ def test_uniform_importance_is_cropped_symmetrically_or_not_at_all():
             assert (x0, x1) == (0.0, 135.0)
 
 
+@pytest.mark.parametrize("aspect", ["9:16", "16:9"])
+def test_a_uniform_texture_is_cut_rather_than_squashed_by_the_whole_change(aspect):
+    """Grass has about the same importance everywhere, so any window loses about the
+    fraction it cuts: with at most a tenth allowed it was never cut and the whole
+    change squashed it; now about a fifth is cut."""
+    image = data.grass()[::2, ::2]  # 256 x 256
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = retarget(image, aspect=aspect)
+    assert 0.15 <= result.diagnostics["crop"] <= 0.25
+    assert result.importance_lost <= LOST_LIMIT
+
+
 def test_crop_none_is_the_warp_alone():
     width, height = objects.input_shape("16:9", 320)
     scene = next(objects.scenes(width, height))
