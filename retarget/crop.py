@@ -100,6 +100,16 @@ SHRINK_WEIGHT = 0.5
 SHRINK_TOLERANCE = 0.3
 LOST_WEIGHT = 2.0
 CUT_WEIGHT = 0.1
+#: Bending of a kept line (output pixels) that costs nothing in :func:`line_score`: what
+#: a line may deviate and still count as straight (``bench/lines.py``'s target).
+LINE_ALLOWANCE = 1.0
+#: Weight of :func:`line_score` in a candidate's score: a bow of a 25th of the lines'
+#: length costs 0.16, as much as squashing the important content by that much. 4 and 12
+#: gave the same results on the 108 held-out cases of ``bench/lines.py`` (640 px,
+#: ``crop="auto"``): lines over 1 px 16 -> 13 of 257, the worst 21.7 -> 2.0 px, at 1 MP
+#: with the photos 24 -> 23 of 288 (worst 10.1 -> 4.4), the objects the same; seeds
+#: 36-59 unchanged.
+LINE_WEIGHT = 4.0
 #: Cut fractions tried besides none: the most allowed and this many fractions of it.
 CANDIDATES = (1.0, 0.5)
 #: Warp-only scores below this are kept without trying a crop (moderate changes).
@@ -259,18 +269,6 @@ def warp_score(mesh: Mesh, deformed: NDArray[np.complex128],
     shrinking = float(np.sum(w * np.clip(1.0 - SHRINK_TOLERANCE - area_ratio, 0.0, 1.0))
                       / w.sum())
     return mean_distortion + SHRINK_WEIGHT * shrinking
-
-
-
-#: Bending of a kept line (output pixels) that costs nothing in :func:`line_score`: what
-#: a line may deviate and still count as straight (``bench/lines.py``'s target).
-LINE_ALLOWANCE = 1.0
-#: Weight of :func:`line_score` in a candidate's score: a bow of a 25th of the lines'
-#: length costs 0.16, as much as squashing the important content by that much. 4 and 12
-#: gave the same results on the 108 held-out cases of ``bench/lines.py`` (640 px,
-#: ``crop="auto"``): lines over 1 px 16 -> 13 of 257, the worst 21.7 -> 2.0 px, at 1 MP
-#: 24 -> 23 of 288 (worst 10.1 -> 4.4), the objects the same; seeds 36-59 unchanged.
-LINE_WEIGHT = 4.0
 
 
 def line_score(bending: ArrayLike, lengths: ArrayLike) -> float:
