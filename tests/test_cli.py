@@ -403,7 +403,13 @@ def test_progress_bar_on_a_terminal():
     assert "1 failed" in text and "100%" in text
 
 
-def interrupt_batch(tmp_path: Path, source: Path, jobs: int, copies: int = 60
+#: Images of the interrupted batches: enough that a loaded machine, whose polling here may
+#: lag by seconds, still finds the batch running (60 once all finished first).
+INTERRUPTED_COPIES = 400
+
+
+def interrupt_batch(tmp_path: Path, source: Path, jobs: int,
+                    copies: int = INTERRUPTED_COPIES
                     ) -> tuple[subprocess.CompletedProcess, Path, Path]:
     """Start a batch of ``copies`` images, SIGINT it once two outputs exist."""
     folder, out, report = tmp_path / "many", tmp_path / "out", tmp_path / "r.jsonl"
@@ -435,7 +441,7 @@ def test_ctrl_c_stops_cleanly(tmp_path: Path, photos: dict[str, Path], jobs: int
     assert "Traceback" not in stderr
     assert leftovers(out) == []
     written = sorted(out.iterdir())
-    assert 2 <= len(written) < 60
+    assert 2 <= len(written) < INTERRUPTED_COPIES
     for path in written:
         image = read_image(path)  # every output is complete
         assert (image.width, image.height) == (SIDE, 90)
