@@ -1,6 +1,7 @@
 """Crop and warp against the warp alone, a crop alone and a plain resize.
 
     python bench/crop.py [--size 480] [--out bench/out/crop]
+    python bench/crop.py --random 12:90 [--size 640]
 
 Scenes of ``bench/objects.py`` (objects with known masks over real textures) at strong
 aspect changes, 3:2 -> 9:16, 16:9 -> 9:16, 16:9 -> 1:1 and 1:1 -> 16:9, and the moderate
@@ -16,6 +17,13 @@ of the output it did not touch in the input) and, for ours, the importance lost.
 
 Also writes side-by-side images of three photos (coffee 9:16, chelsea 1:1, astronaut
 16:9): input | resize | warp | crop+warp.
+
+``--random FIRST:STOP``: instead, the random scenes of ``bench/lines.py`` with those seeds
+(one or two objects over a texture, long lines drawn across them, which stand out as
+objects too) at its four aspect changes; per case the worst object's proportion change
+with the warp alone and with crop and warp, and the fraction cut; then how many cases
+exceed 3 %, the worst, the mean, and the objects crop and warp cut (touching a side of
+the output they did not touch in the input).
 """
 
 from __future__ import annotations
@@ -84,11 +92,52 @@ def methods(image: np.ndarray, labels: np.ndarray, target: str) -> dict[str, tup
     return found
 
 
+def random_cases(first: int, stop: int, size: int) -> None:
+    """``--random``: bench/lines.py's random scenes, the warp alone against crop and warp."""
+    from lines import ASPECTS, random_scenes
+    from objects import Scene
+
+    print("per case: the worst object's proportion change, warp alone and crop+warp, and "
+          "the fraction crop+warp cut")
+    worst: dict[str, list[float]] = {"warp": [], "crop+warp": []}
+    cut_objects = 0
+    for source, target in ASPECTS:
+        width, height = input_shape(source, size)
+        for name, image, masks, _ in random_scenes(width, height, range(first, stop)):
+            labels = label_image(Scene(name, image, tuple(masks)))
+            changes = {}
+            for method, crop in (("warp", "none"), ("crop+warp", "auto")):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    result = retarget(image, aspect=target, crop=crop)
+                after = warped_labels(result, labels)
+                parts = [outcome(labels, after, k) for k in range(1, len(masks) + 1)]
+                changes[method] = max(c for c, _, _ in parts)
+                worst[method].append(changes[method])
+                if method == "crop+warp":
+                    cut_objects += sum(cut for _, _, cut in parts)
+                    fraction = result.diagnostics["crop"]
+            print(f"{name:<22}{source + '->' + target:<12}{changes['warp']:8.3f}"
+                  f"{changes['crop+warp']:8.3f}{fraction:6.2f}")
+    print()
+    for method, values in worst.items():
+        array = np.array(values)
+        print(f"  {method:<10} {array.size} cases, {int(np.sum(array > 1.03))} over 1.03, "
+              f"worst {array.max():.3f}, mean {array.mean():.4f}")
+    print(f"  objects crop+warp cut: {cut_objects}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=480, help="long side of the scenes")
     parser.add_argument("--out", default="bench/out/crop")
+    parser.add_argument("--random", default=None, metavar="FIRST:STOP",
+                        help="bench/lines.py's random scenes of these seeds instead")
     args = parser.parse_args()
+    if args.random is not None:
+        first, stop = (int(v) for v in args.random.split(":"))
+        random_cases(first, stop, args.size)
+        return
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = ("warp", "crop+warp", "crop", "resize")
