@@ -1302,12 +1302,18 @@ def _cropped(
     )
 
 
+def _stretched_vectors(segments: NDArray[np.complex128], grid: Mesh, out_width: float,
+                       out_height: float) -> NDArray[np.complex128]:
+    """Each segment ``p -> q`` (an (N, 2) array) as ``q - p`` under the plain stretch of
+    ``grid``'s rectangle onto the output."""
+    vector = segments[:, 1] - segments[:, 0]
+    return vector.real * out_width / grid.width + 1j * vector.imag * out_height / grid.height
+
+
 def _output_lengths(segments: NDArray[np.complex128], grid: Mesh, out_width: float,
                     out_height: float) -> NDArray[np.float64]:
-    """Each segment's length under the plain stretch of ``grid``'s rectangle onto the
-    output, pixels."""
-    vector = segments[:, 1] - segments[:, 0] if segments.size else np.zeros(0, complex)
-    return np.hypot(vector.real * out_width / grid.width, vector.imag * out_height / grid.height)
+    """Each segment's length under the plain stretch onto the output, pixels."""
+    return np.abs(_stretched_vectors(segments, grid, out_width, out_height))
 
 
 def _window_segments(
@@ -1563,9 +1569,7 @@ def _measured_line_term(
     term (:func:`upright_term`) the job's solves share, part of the first one's extra
     term too."""
     bends = BendRows(grid, segments, coordinates, weight)
-    vector = segments[:, 1] - segments[:, 0]
-    stretched = (vector.real * out_size[0] / grid.width
-                 + 1j * vector.imag * out_size[1] / grid.height)
+    stretched = _stretched_vectors(segments, grid, *out_size)
 
     def remeasure(deformed: NDArray[np.complex128]) -> sp.csr_matrix:
         # A line squeezed to (nearly) a point has no direction of its own: the plain one.
