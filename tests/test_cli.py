@@ -408,6 +408,10 @@ def test_progress_bar_on_a_terminal():
 INTERRUPTED_COPIES = 400
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupt_batch(tmp_path: Path, source: Path, jobs: int,
                     copies: int = INTERRUPTED_COPIES
                     ) -> tuple[subprocess.CompletedProcess, Path, Path]:
@@ -417,9 +421,13 @@ def interrupt_batch(tmp_path: Path, source: Path, jobs: int,
     for index in range(copies):
         shutil.copy(source, folder / f"img{index:03d}{source.suffix}")
     command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "retarget.cli"]
+    # With Ctrl-C's default action, as at a terminal: a suite run as a background job
+    # (no job control) inherits SIGINT ignored, and a batch keeps an ignored SIGINT
+    # ignored (its worker pool ran on to the end, exit 0).
     process = subprocess.Popen([*command, "batch", str(folder), "--out-dir", str(out),
                                 "--aspect", "16:9", "--jobs", str(jobs), "--report",
-                                str(report)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                                str(report)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               preexec_fn=_default_sigint)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and process.poll() is None:
         if out.exists() and len([p for p in out.iterdir() if not p.name.startswith(".")]) >= 2:
