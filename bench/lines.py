@@ -2,6 +2,7 @@
 
     python bench/lines.py [--size 640] [--runs 3] [--seeds 12] [--first-seed 0]
                           [--weight W] [--min-length L] [--crop auto]
+                          [--no-photos | --photos survey]
 
 Cases:
 
@@ -13,7 +14,11 @@ Cases:
   straight drawing to a straight line, so the straight drawing's own deviation under the
   map is 0 and the issue's target reads "at most 1 px";
 - photos with real lines (``skimage.data.camera``, ``rocket``, ``stereo_motorcycle``):
-  their lines are the segments ``lines="auto"`` detects, measured under both maps.
+  their lines are the segments ``lines="auto"`` detects, measured under both maps; with
+  ``--photos survey`` instead every photo of ``bench/pipeline.py``'s survey (18, of every
+  kind) at the four aspect changes, resized to ``--size``: photos nothing was tuned on.
+  Their objects have no masks: the importance-weighted distortion and shrinking of
+  :func:`retarget.crop.warp_score`, auto minus none, stands for them.
 
 Per case: the largest line deviation with either setting (and how many lines exceed
 1 px), the objects' proportion change (``bench/objects.py``; a factor >= 1) with either
@@ -49,6 +54,7 @@ from objects import (
 from skimage import data
 
 from retarget import retarget
+from retarget.crop import warp_score
 from retarget.lines import line_bending
 
 #: Issue 17's targets.
@@ -198,6 +204,20 @@ def photos():
         yield "motorcycle", motorcycle, "1:1"
 
 
+
+def survey_photos(size: int):
+    """(name, image, aspect change) of every photo of ``bench/pipeline.py``'s survey (animals,
+    people, objects, scenes, micrographs, text, textures: nothing was tuned on them but
+    the three of :func:`photos`) at the four aspect changes, resized to the source aspect
+    with ``size`` pixels on the long side."""
+    from pipeline import SURVEY, photo  # bench/pipeline.py
+
+    for source, target in ASPECTS:
+        width, height = input_shape(source, size)
+        for name in SURVEY:
+            yield name, photo(name, width, height), f"{source}->{target}"
+
+
 def _timed(image, aspect, runs, **options):
     """Results and the least total seconds of ``runs`` runs of each option set,
     interleaved (the least: the machine is shared, and other processes only add time)."""
@@ -257,6 +277,15 @@ def _plain(result) -> NDArray[np.complex128]:
             + 1j * vertices.imag * height / result.mesh.height)
 
 
+def _score(result, image) -> float:
+    """:func:`retarget.crop.warp_score` of a result (of its window, when cropped), at the
+    scale of the kept axis (a window cuts the squeezed one only)."""
+    rows, cols = image.shape[:2]
+    height, width = result.image.shape[:2]
+    scale = max(width / cols, height / rows)
+    return warp_score(result.mesh, result.deformed, result.face_importance, scale)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=640, help="long side of the scenes")
@@ -269,6 +298,10 @@ def main() -> None:
     parser.add_argument("--min-length", type=float, default=None, help="line_min_length")
     parser.add_argument("--crop", default="none")
     parser.add_argument("--no-photos", action="store_true", help="generated scenes only")
+    parser.add_argument("--photos", choices=("lines", "survey"), default="lines",
+                        help="lines: camera, rocket and stereo_motorcycle (side by side to "
+                             "--out); survey: every photo of bench/pipeline.py's survey at "
+                             "the four aspect changes, resized to --size (no images)")
     parser.add_argument("--gallery", default=None,
                         help="also write the photos side by side as lines_<name>.jpg there "
                              "(the README's gallery: docs/gallery)")
@@ -326,17 +359,29 @@ def main() -> None:
             _row(name, f"{source}->{target}", segments.shape[0], excess, change, ratio)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for name, image, target in ([] if args.no_photos else photos()):
+    if args.no_photos:
+        real = []
+    elif args.photos == "survey":
+        real = [(name, image, change.split("->")[1], change)
+                for name, image, change in survey_photos(args.size)]
+    else:
+        real = [(name, image, target, f"->{target}") for name, image, target in photos()]
+    # The photos' objects have no masks: the importance-weighted distortion and shrinking
+    # of crop.warp_score, auto minus none, stands for them.
+    score_changes: list[float] = []
+    for name, image, target, case in real:
         results, seconds = _timed(image, target, args.runs, **options)
-        pair = [np.atleast_3d(results[key].image) for key in ("none", "auto")]
-        gap = np.full((pair[0].shape[0], 8, pair[0].shape[2]), 255, np.uint8)
-        side_by_side = np.concatenate([pair[0], gap, pair[1]], axis=1)
-        if side_by_side.shape[2] == 3:
-            side_by_side = cv2.cvtColor(side_by_side, cv2.COLOR_RGB2BGR)
-        cv2.imwrite(str(out / f"{name}_none_auto.png"), side_by_side)
-        if args.gallery:
-            cv2.imwrite(str(pathlib.Path(args.gallery) / f"lines_{name}.jpg"), side_by_side,
-                        [cv2.IMWRITE_JPEG_QUALITY, 80, cv2.IMWRITE_JPEG_OPTIMIZE, 1])
+        score_changes.append(_score(results["auto"], image) - _score(results["none"], image))
+        if args.photos == "lines":
+            pair = [np.atleast_3d(results[key].image) for key in ("none", "auto")]
+            gap = np.full((pair[0].shape[0], 8, pair[0].shape[2]), 255, np.uint8)
+            side_by_side = np.concatenate([pair[0], gap, pair[1]], axis=1)
+            if side_by_side.shape[2] == 3:
+                side_by_side = cv2.cvtColor(side_by_side, cv2.COLOR_RGB2BGR)
+            cv2.imwrite(str(out / f"{name}_none_auto.png"), side_by_side)
+            if args.gallery:
+                cv2.imwrite(str(pathlib.Path(args.gallery) / f"lines_{name}.jpg"), side_by_side,
+                            [cv2.IMWRITE_JPEG_QUALITY, 80, cv2.IMWRITE_JPEG_OPTIMIZE, 1])
         # Real lines: the segments lines="auto" detects, measured under both maps (a
         # plain resize keeps them straight: their own deviation is 0).
         segments = results["auto"].lines
@@ -349,7 +394,7 @@ def main() -> None:
         worst_excess = max(worst_excess, float(excess["auto"].max(initial=0)))
         over_lines += int(np.sum(excess["auto"] > DEVIATION_TARGET))
         all_lines += excess["auto"].size
-        _row(name, f"->{target}", segments.shape[0], excess, float("nan"), ratio)
+        _row(name, case, segments.shape[0], excess, float("nan"), ratio)
     print()
     worse = int(np.sum(np.array(changes) > PROPORTION_TARGET))
     slow = int(np.sum(np.array(ratios) > TIME_TARGET))
@@ -363,7 +408,13 @@ def main() -> None:
     print(f"time: auto / none median {statistics.median(ratios):.2f}, all cases together "
           f"{total['auto'] / total['none']:.2f}, worst {max(ratios):.2f}, {slow} cases over "
           f"{TIME_TARGET} (target: at most {TIME_TARGET})")
-    if not args.no_photos:
+    if score_changes:
+        print(f"photos: importance-weighted distortion and shrinking (crop.warp_score) auto "
+              f"minus none, mean {statistics.mean(score_changes):+.4f}, median "
+              f"{statistics.median(score_changes):+.4f}, largest {max(score_changes):+.4f}, "
+              f"{sum(change > 0.01 for change in score_changes)} of {len(score_changes)} "
+              f"over +0.01")
+    if real and args.photos == "lines":
         print(f"photos side by side in {out}/")
 
 

@@ -17,7 +17,8 @@ several pixels where the squeeze concentrates beside the object. This module
 The bending energy
 ------------------
 Each segment ``p -> q`` is sampled at ``n`` equally spaced points ``s_k`` (spacing ``h``,
-about a cell edge: :data:`SAMPLES_PER_EDGE`). Their images ``f(s_k) = B_k w`` are linear
+about a cell edge, and at most :data:`SAMPLE_SPACING` pixels: :func:`term_samples_per_edge`).
+Their images ``f(s_k) = B_k w`` are linear
 in the deformed vertices ``w`` through the barycentric coordinates of the faces holding
 them: the same rows as the point constraints
 (:func:`retarget.constraints.point_constraints`). The term is
@@ -46,7 +47,10 @@ on average), ``n = i S(q - p) / |S(q - p)|``, and ``A`` the area of one face. Wh
 - ``(n . d_k) / h`` is the turning angle between consecutive chords (to first order),
   and ``A`` a face's area, so ``weight = 1`` charges a turn of theta at one sample like a
   face of weight 1 distorted by theta in the conformal energy: ``weight`` is on the scale
-  of the face weights, and the term is invariant to the image's resolution.
+  of the face weights, and the term is invariant to the image's resolution as long as
+  there is one sample per cell edge. Cells larger than :data:`SAMPLE_SPACING` get more
+  samples, each charged the same: the target is a bend in pixels, and between samples
+  one cell apart a line bowed by a part of the cell.
 
 The projection on ``n`` is real linear, not complex linear, so the term is a real
 symmetric PSD ``(2V, 2V)`` matrix on ``[Re w; Im w]`` (the real form in which
@@ -89,6 +93,7 @@ __all__ = [
     "line_operator",
     "merge_collinear",
     "outside_objects",
+    "term_samples_per_edge",
 ]
 
 #: Default shortest segment kept, as a fraction of the image's longer side.
@@ -178,8 +183,24 @@ DETECTION_MAX_SIDE = 512
 #: 2 per edge the term's row sums grew 8 times for the same effect on the photos of
 #: bench/lines.py, and the solve's iterative refinement took up to 3 times the steps.
 SAMPLES_PER_EDGE = 1.0
-#: Samples per cell edge of the bending measure (:func:`line_bending`).
-MEASURE_SAMPLES_PER_EDGE = 3.0
+#: Longest spacing of the bending term's samples, in the mesh's units (input pixels in the
+#: pipeline), where cells are larger than that (:func:`term_samples_per_edge`). The term
+#: holds its samples on a straight line; between them a line's image follows the
+#: barycentric map of the faces it crosses, which bows inside a squeezed cell by a part of
+#: the cell's size. The default cell grows with the image (a 32nd of the shorter side),
+#: and a bend is judged in output pixels: with one sample per edge, 187 of 881 lines
+#: detected in the 18 survey photos at four aspect changes (``bench/lines.py --photos
+#: survey``, ``crop="auto"``) ended more than 1 px off straight at 1 MP and 358 of 922 at
+#: 4 MP, about half of them straight at the samples. Sampled at least every 18 px (not
+#: tuned: cells up to 18 px, images up to 576 px on the shorter side, are sampled as
+#: before): 113 of 881 and 193 of 858; the generated scenes at 1 MP (seeds 12-35 and
+#: 36-59) 23 -> 13 of 257 and 31 -> 21 of 250 lines (64 -> 39 of 257 with the warp
+#: alone). The price is paid by the objects the lines pass: scenes with one worse by over
+#: 0.01 in proportion than without lines 3 -> 6 of 108 and 3 -> 6 of 105 (12 -> 22 with
+#: the warp alone, the mean change +0.0017 -> +0.0047, the worst +0.125 -> +0.084).
+SAMPLE_SPACING = 18.0
+#: Samples of the bending measure (:func:`line_bending`) per sample of the term.
+MEASURE_OVERSAMPLING = 3.0
 
 
 def check_lines(lines: str, min_length: float, weight: float) -> str:
@@ -531,9 +552,15 @@ def _group_sum(label: NDArray[np.intp], values: NDArray[np.complex128], groups: 
             + 1j * np.bincount(label, weights=values.imag, minlength=groups))
 
 
+def term_samples_per_edge(edge: float) -> float:
+    """Samples per cell edge of the bending term on cells of edge ``edge``: one per edge
+    (:data:`SAMPLES_PER_EDGE`), and at least one every :data:`SAMPLE_SPACING`."""
+    return max(SAMPLES_PER_EDGE, float(edge) / SAMPLE_SPACING)
+
+
 def line_operator(
     mesh: Mesh, segments: ArrayLike, coordinates: str = "mean_value",
-    samples_per_edge: float = SAMPLES_PER_EDGE,
+    samples_per_edge: float | None = None,
 ) -> tuple[sp.csr_matrix, NDArray[np.intp], NDArray[np.complex128]]:
     """Barycentric rows of equally spaced samples along each segment.
 
@@ -544,9 +571,10 @@ def line_operator(
         Endpoints in the mesh's coordinates, inside it.
     coordinates : str
         Barycentric family (that of the energy).
-    samples_per_edge : float
+    samples_per_edge : float, optional
         Sample density: at least 3 samples per segment, spacing at most
-        ``mesh.edge / samples_per_edge``.
+        ``mesh.edge / samples_per_edge``; the bending term's
+        (:func:`term_samples_per_edge`) by default.
 
     Returns
     -------
@@ -560,6 +588,8 @@ def line_operator(
     """
     if coordinates not in FAMILIES:
         raise ValueError(f"coordinates must be one of {FAMILIES}, got {coordinates!r}")
+    if samples_per_edge is None:
+        samples_per_edge = term_samples_per_edge(mesh.edge)
     seg = _segments(segments)
     length = np.abs(seg[:, 1] - seg[:, 0])
     counts = np.maximum(3, np.ceil(length * samples_per_edge / mesh.edge).astype(np.intp) + 1)
@@ -760,8 +790,10 @@ def line_bending(
 ) -> NDArray[np.float64]:
     """Largest deviation of each segment's image from the chord between its end images.
 
-    The segment is sampled densely (:data:`MEASURE_SAMPLES_PER_EDGE` per cell edge) and
-    mapped by the deformation's barycentric interpolant, the map the renderer inverts.
+    The segment is sampled :data:`MEASURE_OVERSAMPLING` times as densely as the bending
+    term samples it (:func:`term_samples_per_edge`: a bow between the term's samples is
+    seen) and mapped by the deformation's barycentric interpolant, the map the renderer
+    inverts.
 
     Parameters
     ----------
@@ -785,7 +817,8 @@ def line_bending(
             f"deformed must have shape ({mesh.vertices.shape[0]},), got {w.shape}")
     if seg.shape[0] == 0:
         return np.zeros(0)
-    operator, start, _ = line_operator(mesh, seg, coordinates, MEASURE_SAMPLES_PER_EDGE)
+    operator, start, _ = line_operator(
+        mesh, seg, coordinates, MEASURE_OVERSAMPLING * term_samples_per_edge(mesh.edge))
     images = operator @ w
     owner = np.repeat(np.arange(seg.shape[0]), np.diff(start))
     first, last = images[start[:-1]], images[start[1:] - 1]

@@ -3,15 +3,21 @@
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 import pytest
+from skimage import data
 
+from retarget import lines as lines_module
+from retarget import retarget
 from retarget.constraints import point_constraints, sliding_border
 from retarget.energy import conformal_energy_matrix
 from retarget.lines import (
     DETECTION_MAX_SIDE,
     OBJECT_BOOST,
+    SAMPLE_SPACING,
     BendRows,
     check_lines,
     detect_lines,
@@ -23,6 +29,7 @@ from retarget.lines import (
     line_operator,
     merge_collinear,
     outside_objects,
+    term_samples_per_edge,
 )
 from retarget.mesh import regular_mesh
 from retarget.solve import ConformalSolver, _real_form
@@ -201,6 +208,67 @@ def test_bending_is_zero_for_affine_maps_and_the_bow_of_a_bend():
     # quadratic on cells of edge e is off by at most c e^2.
     assert line_bending(mesh, bent, segment)[0] == pytest.approx(c * 50**2, abs=c * 100)
 
+
+
+@pytest.mark.parametrize("edge", [6.0, 12.0, 18.0, 36.0, 90.0])
+def test_the_term_samples_every_cell_edge_and_at_most_every_sample_spacing(edge,
+                                                                           monkeypatch):
+    mesh = regular_mesh("square", 40 * edge, 30 * edge, edge)
+    segment = np.array([[edge + 2j * edge, 31 * edge + 2j * edge]])  # 30 edges long
+    _, _, points = line_operator(mesh, segment)
+    spacing = abs(points[1] - points[0])
+    assert term_samples_per_edge(edge) == max(1.0, edge / SAMPLE_SPACING)
+    assert spacing <= min(edge, SAMPLE_SPACING) * (1 + 1e-12)
+    assert spacing >= 0.95 * min(edge, SAMPLE_SPACING)  # not denser than that
+    # The measure samples three times as densely: a bow between the term's samples shows.
+    measured = []
+    real_operator = lines_module.line_operator
+
+    def recording(mesh, segments, coordinates="mean_value", samples_per_edge=None):
+        measured.append(samples_per_edge)
+        return real_operator(mesh, segments, coordinates, samples_per_edge)
+
+    monkeypatch.setattr(lines_module, "line_operator", recording)
+    line_bending(mesh, mesh.vertices, segment)
+    assert measured == [3 * term_samples_per_edge(edge)]
+
+
+def line_near_disk(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A textured 400 x 300 scene: a cat's face in a disk, a dark line passing above it and
+    a slanted one beside it; the drawn segments in area coordinates."""
+    gray = textured((300, 400), seed)
+    image = np.dstack([gray] * 3)
+    face = cv2.resize(data.chelsea(), (120, 120))
+    inside = np.hypot(*np.mgrid[-60:60, -60:60]) < 60
+    image[110:230, 140:260][inside] = face[inside]
+    ends = [(20, 95 + 10 * seed, 380, 85 + 10 * seed), (270 + 5 * seed, 20, 300, 290)]
+    for x0, y0, x1, y1 in ends:
+        cv2.line(image, (x0, y0), (x1, y1), (20, 20, 20), 3)
+    drawn = np.array([[x0 + 1j * y0, x1 + 1j * y1] for x0, y0, x1, y1 in ends])
+    return image, drawn + (0.5 + 0.5j)
+
+
+def test_lines_stay_straight_between_the_samples_of_cells_larger_than_the_spacing(
+        monkeypatch):
+    """With cells of 36 px the term samples every 18 px: a line passing near an object
+    bowed between samples one cell apart (0.25-1.24 px), and stays within a fraction of
+    a pixel (measured here at twelve samples per edge, whatever the term's sampling)."""
+    bends = {}
+    for spacing in (SAMPLE_SPACING, np.inf):  # np.inf: one sample per cell edge
+        monkeypatch.setattr(lines_module, "SAMPLE_SPACING", spacing)
+        bends[spacing] = []
+        for seed in range(4):
+            image, drawn = line_near_disk(seed)
+            result = retarget(image, aspect="1:1", lines="auto", crop="none", cell=36)
+            operator, start, _ = line_operator(result.mesh, drawn, "mean_value", 12.0)
+            images = operator @ result.deformed
+            for a, b in itertools.pairwise(start):
+                chord = (images[b - 1] - images[a]) / abs(images[b - 1] - images[a])
+                bends[spacing].append(np.abs(((images[a:b] - images[a])
+                                              * np.conj(chord)).imag).max())
+    new, old = np.array(bends[SAMPLE_SPACING]), np.array(bends[np.inf])
+    assert new.max() < 0.25
+    assert new.sum() < old.sum() / 3
 
 # -------------------------------------------------------------------- detection
 
