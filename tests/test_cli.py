@@ -412,10 +412,15 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _ignored_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def interrupt_batch(tmp_path: Path, source: Path, jobs: int,
-                    copies: int = INTERRUPTED_COPIES
+                    copies: int = INTERRUPTED_COPIES, ignored: bool = False
                     ) -> tuple[subprocess.CompletedProcess, Path, Path]:
-    """Start a batch of ``copies`` images, SIGINT it once two outputs exist."""
+    """Start a batch of ``copies`` images, SIGINT it once two outputs exist (``ignored``:
+    started with SIGINT ignored, as a background job of a script)."""
     folder, out, report = tmp_path / "many", tmp_path / "out", tmp_path / "r.jsonl"
     folder.mkdir()
     for index in range(copies):
@@ -427,7 +432,7 @@ def interrupt_batch(tmp_path: Path, source: Path, jobs: int,
     process = subprocess.Popen([*command, "batch", str(folder), "--out-dir", str(out),
                                 "--aspect", "16:9", "--jobs", str(jobs), "--report",
                                 str(report)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               preexec_fn=_default_sigint)
+                               preexec_fn=_ignored_sigint if ignored else _default_sigint)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and process.poll() is None:
         if out.exists() and len([p for p in out.iterdir() if not p.name.startswith(".")]) >= 2:
@@ -438,6 +443,18 @@ def interrupt_batch(tmp_path: Path, source: Path, jobs: int,
     stdout, stderr = process.communicate(timeout=30)
     done = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
     return done, out, report
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_an_ignored_sigint_stays_ignored(tmp_path: Path, photos: dict[str, Path],
+                                         jobs: int):
+    """Started with SIGINT ignored (a script's background job), a batch runs to the end
+    whatever --jobs: --jobs 1 used to install its own handler and stop."""
+    done, out, report = interrupt_batch(tmp_path, photos["coffee"], jobs, copies=60,
+                                        ignored=True)
+    assert done.returncode == 0, done.stderr.decode()
+    assert len([path for path in out.iterdir() if path.suffix == ".jpg"]) == 60
+    assert len(report.read_text().splitlines()) == 60
 
 
 @pytest.mark.parametrize("jobs", [1, 2])

@@ -28,7 +28,8 @@ Plan, then run:
 Outputs are written with temp + rename, so an interrupted batch leaves only complete
 files. Ctrl-C stops submitting, cancels what is queued, terminates the running workers
 (their temporary files are removed), prints a summary and exits 130; rerunning the same
-command resumes, since existing outputs are skipped.
+command resumes, since existing outputs are skipped. A batch started with SIGINT ignored
+(a background job of a shell script) keeps ignoring it, whatever ``--jobs``.
 """
 
 from __future__ import annotations
@@ -356,7 +357,9 @@ def _run_here(tasks: Iterable[Task], run: Run) -> bool:
         else:
             raise KeyboardInterrupt
 
-    in_main = threading.current_thread() is threading.main_thread()
+    # An ignored SIGINT stays ignored, as with --jobs N (_deferred_sigint).
+    in_main = (threading.current_thread() is threading.main_thread()
+               and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN)
     previous_handler = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     previous = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -608,8 +611,9 @@ def _deferred_sigint() -> Iterator[None]:
     alone would not hold it: the kernel hands a process's signal to another thread (the
     pool's), and Python runs the handler in this one; the handler is swapped too.
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+        yield  # ignored (a background job), and the workers inherit that
         return
     caught: list[int] = []
     previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
