@@ -17,11 +17,11 @@ several pixels where the squeeze concentrates beside the object. This module
 The bending energy
 ------------------
 Each segment ``p -> q`` is sampled at ``n`` equally spaced points ``s_k`` (spacing ``h``,
-about a cell edge, and at most :data:`SAMPLE_SPACING` pixels: :func:`term_samples_per_edge`).
-Their images ``f(s_k) = B_k w`` are linear
-in the deformed vertices ``w`` through the barycentric coordinates of the faces holding
-them: the same rows as the point constraints
-(:func:`retarget.constraints.point_constraints`). The term is
+about a cell edge and at most :data:`SAMPLE_SPACING` pixels:
+:func:`term_samples_per_edge`). Their images ``f(s_k) = B_k w`` are linear in the deformed
+vertices ``w`` through the barycentric coordinates of the faces holding them: the same
+rows as the point constraints (:func:`retarget.constraints.point_constraints`). The term
+is
 
     ``E_lines(w) = weight * A * sum_k (n . (f(s_{k-1}) - 2 f(s_k) + f(s_{k+1})) / h)^2``
 
@@ -554,7 +554,15 @@ def _group_sum(label: NDArray[np.intp], values: NDArray[np.complex128], groups: 
 
 def term_samples_per_edge(edge: float) -> float:
     """Samples per cell edge of the bending term on cells of edge ``edge``: one per edge
-    (:data:`SAMPLES_PER_EDGE`), and at least one every :data:`SAMPLE_SPACING`."""
+    (:data:`SAMPLES_PER_EDGE`), and at least one every :data:`SAMPLE_SPACING`.
+
+    Raises
+    ------
+    ValueError
+        Naming ``edge``, unless it is a finite number > 0.
+    """
+    if not (_is_number(edge) and math.isfinite(edge) and edge > 0):
+        raise ValueError(f"edge must be a finite number > 0, got {edge!r}")
     return max(SAMPLES_PER_EDGE, float(edge) / SAMPLE_SPACING)
 
 

@@ -461,6 +461,9 @@ def test_object_faces_weigh_more_only_while_lines_are_kept():
 
 
 @pytest.mark.parametrize(("call", "name"), [
+    (lambda: term_samples_per_edge(0.0), "edge"),
+    (lambda: term_samples_per_edge(float("nan")), "edge"),
+    (lambda: term_samples_per_edge(True), "edge"),
     (lambda: extend_along_edges(SEGMENTS, textured(), max_gap=-1), "max_gap"),
     (lambda: extend_along_edges(SEGMENTS, textured(), max_gap=2.5), "max_gap"),
     (lambda: extend_along_edges(SEGMENTS, textured(), max_angle=120.0), "max_angle"),
