@@ -206,16 +206,17 @@ def photos():
 
 
 def survey_photos(size: int):
-    """(name, image, aspect change) of every photo of ``bench/pipeline.py``'s survey (animals,
-    people, objects, scenes, micrographs, text, textures: nothing was tuned on them but
-    the three of :func:`photos`) at the four aspect changes, resized to the source aspect
-    with ``size`` pixels on the long side."""
+    """(name, image, target aspect, case) of every photo of ``bench/pipeline.py``'s survey
+    (animals, people, objects, scenes, micrographs, text, textures: nothing was tuned on
+    them but the three of :func:`photos`) at the four aspect changes, resized to the
+    source aspect with ``size`` pixels on the long side; made one at a time (72 photos of
+    4 MP would hold 0.9 GB)."""
     from pipeline import SURVEY, photo  # bench/pipeline.py
 
     for source, target in ASPECTS:
         width, height = input_shape(source, size)
         for name in SURVEY:
-            yield name, photo(name, width, height), f"{source}->{target}"
+            yield name, photo(name, width, height), target, f"{source}->{target}"
 
 
 def _timed(image, aspect, runs, **options):
@@ -360,12 +361,11 @@ def main() -> None:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.no_photos:
-        real = []
+        real = iter(())
     elif args.photos == "survey":
-        real = [(name, image, change.split("->")[1], change)
-                for name, image, change in survey_photos(args.size)]
+        real = survey_photos(args.size)
     else:
-        real = [(name, image, target, f"->{target}") for name, image, target in photos()]
+        real = ((name, image, target, f"->{target}") for name, image, target in photos())
     # The photos' objects have no masks: the importance-weighted distortion and shrinking
     # of crop.warp_score, auto minus none, stands for them.
     score_changes: list[float] = []
@@ -414,7 +414,7 @@ def main() -> None:
               f"{statistics.median(score_changes):+.4f}, largest {max(score_changes):+.4f}, "
               f"{sum(change > 0.01 for change in score_changes)} of {len(score_changes)} "
               f"over +0.01")
-    if real and args.photos == "lines":
+    if not args.no_photos and args.photos == "lines":
         print(f"photos side by side in {out}/")
 
 
