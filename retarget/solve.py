@@ -113,10 +113,15 @@ LDL_TIGHTENING = 100.0
 LDL_TIGHTENINGS = 2
 #: Most iterative refinement steps of an LDL^T solve.
 REFINEMENT_STEPS = 10
+_TINY = float(np.finfo(float).tiny)
 #: Relative residual at which refinement stops. On the pipeline's systems the first LDL^T
 #: solve leaves 1e-9 to 1e-6, one step 1e-15 to 3e-11, two steps at most 4e-14, three
 #: rounding level (1e-16).
 REFINEMENT_TOLERANCE = 1e-14
+#: Contraction of the relative residual per refinement step above which a solve with
+#: point rows is made again with a smaller ``delta`` (:meth:`_QuasiDefiniteLDL.solve`),
+#: while it may still shrink: at that rate the steps left would not reach rounding.
+REFINEMENT_SLOW = 0.1
 #: Factorisation methods of :class:`ConformalSolver`.
 METHODS = ("auto", "ldl", "lu")
 #: SuperLU's panel size (scipy's default 10). On singular KKT systems its supernodal
@@ -212,6 +217,7 @@ class ConformalSolver:
             rows = unique_rows[~is_vertex]
             similarity = _complex_similarities(constraints)
             self._check_rank(similarity, 2, "at least two distinct points")
+            point_rows = rows.shape[0]
         else:
             k = operator.shape[0]
             # Real constraint values c = [Re targets, Im targets, coordinate values].
@@ -245,6 +251,7 @@ class ConformalSolver:
             real_rows = sp.block_diag([unique_rows[~is_vertex].real] * 2, format="csr")
             border = _axis_rows(constraints.row_operator[~row_unit], row_axes[~row_unit], count)
             rows = sp.vstack([real_rows, border], format="csr")
+            point_rows = real_rows.shape[0]  # the in-face points' rows come first
             self._unique_source = np.concatenate(
                 [sources[first], general, general + k, 2 * k + r + np.flatnonzero(~row_unit)]
             )
@@ -261,7 +268,7 @@ class ConformalSolver:
         _check_hermitian(self._matrix, self._blocks)
         q_ff, q_fa, energy_norm = self._blocks.split(self._matrix)
         self._core = _EliminatedKKT(q_ff, q_fa, self._blocks.free, fixed, sp.csr_matrix(rows),
-                                    method, probe, energy_norm)
+                                    method, probe, energy_norm, point_rows)
         self._schur: NDArray[np.complex128] | None = None
 
     @property
@@ -710,6 +717,7 @@ class _EliminatedKKT:
         method: str = "auto",
         probe: bool = True,
         scale: float | None = None,
+        point_rows: int = 0,
     ):
         self.free = free
         self.fixed = fixed
@@ -737,7 +745,8 @@ class _EliminatedKKT:
         self.factor: _QuasiDefiniteLDL | _SuperLUKKT | None = None
         if self.method == "ldl":
             try:
-                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f, probe, scale)
+                self.factor = _QuasiDefiniteLDL(self.q_ff, self.g_f, probe, scale,
+                                                point_rows)
             except _InaccurateLDL as error:
                 self._fall_back_to_lu(error)
         else:
@@ -909,10 +918,12 @@ class _QuasiDefiniteLDL:
     """
 
     def __init__(self, q_ff: sp.csc_matrix, g_f: sp.csr_matrix, probe: bool = True,
-                 scale: float | None = None):
+                 scale: float | None = None, point_rows: int = 0):
         n, rows = q_ff.shape[0], g_f.shape[0]
         self._n = n
         self._g = g_f
+        self._point_rows = point_rows
+        self._probing = False  # during the condition probe (_probe_solve)
         self._g_t = g_f.T.tocsr()
         gram = (self._g_t @ g_f).tocsc() if rows else sp.csc_matrix((n, n))
         self._gram = gram
@@ -968,14 +979,25 @@ class _QuasiDefiniteLDL:
         if not probe:
             return
         if scale is None:
-            growth = _condition_probe(self.solve, n + rows, np.float64)
+            growth = _condition_probe(self._probe_solve, n + rows, np.float64)
             norm = self.system_norm
         else:
-            growth = _condition_probe(self.solve, n + rows, np.float64, n)
+            growth = _condition_probe(self._probe_solve, n + rows, np.float64, n)
             norm = self._kkt_norm(scale)
         if growth > CONDITION_LIMIT / norm:
             raise _vanishing_pivot()
         self.condition = growth * norm
+
+    def _probe_solve(self, rhs: NDArray) -> NDArray:
+        """:meth:`solve` for the condition probe, which reads only the solution's size:
+        the points' rows are not refined on their own scale, so the probe leaves
+        ``delta`` as the solves that follow would find it without the probe (a solver that
+        skips the probe gives the same bits)."""
+        self._probing = True
+        try:
+            return self.solve(rhs)
+        finally:
+            self._probing = False
 
     def _numeric(self) -> None:
         """CHOLMOD's numeric factorisation of ``P`` for the current ``Q``, rho, delta."""
@@ -1023,6 +1045,15 @@ class _QuasiDefiniteLDL:
         a step, and the solve stalled. Then ``delta`` is made :data:`LDL_TIGHTENING`
         times smaller and ``P`` factorised again (numerically), at most
         :data:`LDL_TIGHTENINGS` times, before the stall is reported (and SuperLU tried).
+
+        Rows of in-face points (the handles of :func:`retarget.pipeline.retarget`) are
+        also refined to rounding on their own scale, ``|G| |x| + |g|``: measured against
+        ``|K|`` alone, which a line term makes 1e5 and more, their residual passed for
+        rounding at 1.5e-9 px on a stiffened photo system and at 5e-7 on a small mesh with
+        a thousandfold weight spread. A solve with point rows whose refinement stalls or
+        contracts by less than :data:`REFINEMENT_SLOW` a step is tightened at once (the
+        border's rows alone keep the system's criterion: no extra steps in a job without
+        handles).
         """
         while True:
             try:
@@ -1046,20 +1077,33 @@ class _QuasiDefiniteLDL:
         if self._g.shape[0]:
             b[:n] += self._rho * (self._g_t @ rhs[n:])
         scale_b = float(np.abs(b).max(initial=0.0))
+        points = slice(n, n + self._point_rows)
+        refine_points = self._point_rows > 0 and not self._probing
+        scale_points = float(np.abs(b[points]).max(initial=0.0))
         solution = self._regularised_solve(b)
         # The best iterate and its residual (the check below reads it: no product again).
         best, best_norm, best_residual = solution, math.inf, None
         for _ in range(REFINEMENT_STEPS):
             residual = b - self._augmented_product(solution)
-            norm = float(np.abs(residual).max())
+            size = float(np.abs(solution[:n]).max(initial=0.0))
+            # Relative to the system's scale; the points' rows also to their own, which a
+            # heavy term in |K| dwarfs (they passed for rounding at 1.5e-9 px).
+            norm = float(np.abs(residual).max()) / max(self.system_norm * size + scale_b,
+                                                       _TINY)
+            if refine_points:
+                norm = max(norm, float(np.abs(residual[points]).max()) / max(
+                    self._g_norm * size + scale_points, _TINY))
+            if (refine_points and math.isfinite(norm) and norm > REFINEMENT_SLOW * best_norm
+                    and self._tightenings < LDL_TIGHTENINGS):
+                # Stalling or too slow to reach rounding in the steps left (see solve):
+                # factorised again with a smaller delta now rather than after them.
+                raise _InaccurateLDL("refinement converges too slowly")
             if not math.isfinite(norm) or norm >= best_norm:
                 if best_residual is None:  # the first iterate: best is this solution
                     best_residual = residual
                 break  # refinement stalls: keep the best iterate, the check below judges
             best, best_norm, best_residual = solution, norm, residual
-            if norm <= REFINEMENT_TOLERANCE * (
-                self.system_norm * float(np.abs(solution[:n]).max(initial=0.0)) + scale_b
-            ):
+            if norm <= REFINEMENT_TOLERANCE:
                 break
             solution = solution + self._regularised_solve(residual)
         if best_residual is None:

@@ -1126,3 +1126,32 @@ def test_refactor_refuses_an_asymmetric_extra_of_the_known_pattern():
     with pytest.raises(ValueError, match="extra must be symmetric"):
         ConformalSolver(matrix, constraints, extra=lopsided)
     solver.refactor(matrix, extra=reweighted_extra(extra, 97))  # symmetric: taken
+
+
+@pytest.mark.parametrize("spread", [1.0, 1e2, 1e3, 1e4])
+def test_points_are_met_to_rounding_under_a_heavy_term_and_stiffened_weights(spread):
+    """An in-face point (a handle) is met to rounding on its own scale, not on the KKT
+    matrix's, which a line term makes 1e5 and more: measured against that scale alone,
+    refinement stopped with the point 5e-10 to 7e-8 px off at weight spreads of 1e2-1e4
+    (fold-over rounds stiffen faces a thousandfold)."""
+    from retarget.constraints import sliding_border
+    from retarget.lines import MAX_WEIGHT, BendRows
+
+    mesh = regular_mesh("hexagon", 60.0, 40.0, 8.0)
+    w, h = mesh.width, mesh.height
+    rng = np.random.default_rng(5)
+    weights = np.exp(rng.uniform(0.0, np.log(spread), mesh.faces.shape[0]))
+    matrix = conformal_energy_matrix(mesh, FAMILY, weights)
+    segments = np.array([[0.05 * w + 0.3j * h, 0.95 * w + 0.4j * h],
+                         [0.2 * w + 0.1j * h, 0.3 * w + 0.9j * h]])
+    vector = segments[:, 1] - segments[:, 0]
+    extra = BendRows(mesh, segments, FAMILY, MAX_WEIGHT).matrix(
+        0.6 * vector.real + 1j * vector.imag)
+    target = np.array([10.8 + 20.0j])
+    handle = point_constraints(mesh, np.array([0.4 * w + 0.55j * h]), target, FAMILY)
+    solver = ConformalSolver(matrix, combine_constraints(
+        sliding_border(mesh, 36.0, 40.0, FAMILY), handle), extra=extra)
+    assert solver.method == "ldl"
+    solution = solver.solve()
+    scale = np.abs(solution).max() + np.abs(target).max()
+    assert np.abs(handle.operator @ solution - target).max() <= 1e-12 * scale
