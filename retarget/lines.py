@@ -238,12 +238,14 @@ def detect_lines(
 
     Pieces come from OpenCV's fast line detector
     (:func:`cv2.ximgproc.createFastLineDetector`), are merged by :func:`merge_collinear`,
-    and kept when at least ``min_length`` long.
+    and kept when at least ``min_length`` long (:func:`find_segments`: the gray finds
+    the lines, a colour image's chroma completes them).
 
     Parameters
     ----------
     image : (H, W) or (H, W, 3) array
-        uint8 (or any dtype, scaled to uint8 by its range); RGB is converted to gray.
+        uint8, uint16, or floats in [0, 1] (or [0, 255]); RGB (RGBA: alpha ignored) is
+        read as its gray and, to complete lines, its chroma.
     min_length : float
         Shortest segment kept, as a fraction of the longer side, in (0, 1].
     importance : (H, W) array, optional
@@ -274,7 +276,7 @@ def detect_lines(
         if level.shape != gray.shape:
             raise ValueError(
                 f"importance must have the image's shape {gray.shape}, got {level.shape}")
-    segments = find_segments(gray, min_length)
+    segments = find_segments(image, min_length)
     if importance is not None:
         segments = outside_objects(segments, level, object_level, min_length)
     return segments[:max_lines]
@@ -293,7 +295,19 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
     """The first half of :func:`detect_lines`: pieces detected and merged, at least
     ``min_length`` (of the longer side) long, extended along their edges
     (:func:`extend_along_edges`), longest first; no importance needed, so the pipeline
-    runs it while the importance is computed."""
+    runs it while the importance is computed.
+
+    The lines are those of the gray. A colour image's chroma (the Cr and Cb channels of
+    YCrCb) only completes them: its pieces are merged with the gray's, and a line made
+    that way is kept if it holds a line the gray found alone (:func:`_holding`), whose
+    place it takes; the gray's other lines stay as they are. A line of one brightness
+    with its background along part of its length is found in full: a dark line over a
+    dark blue sky differs from it by 1 gray level and by 11 in Cb, and the gray alone
+    had found 70-80 % of such lines, their uncovered ends bending by up to 16 px
+    (bench/lines.py, held-out scenes at 640 px). Chroma does not start lines of its own:
+    detected in every channel alike, lines went from 8 to 19 on ``skimage.data.retina``
+    (its vessels) and from 9 to 18 on ``astronaut`` (folds of the suit).
+    """
     gray = _gray_uint8(image)
     if isinstance(min_length, bool) or not isinstance(
             min_length, int | float | np.integer | np.floating) or not (
@@ -307,23 +321,61 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
     # image; LSD at that scale missed a third of them (bench/lines.py scenes).
     detector = cv2.ximgproc.createFastLineDetector(
         PIECE_LENGTH, FLD_DISTANCE, CANNY_LOW, CANNY_HIGH, 3, False)
-    found = detector.detect(gray)
+    merged = merge_collinear(_pieces(detector, gray), MERGE_GAP * side)
+    segments = _long_lines(merged, side, min_length)
+    chroma = _chroma_uint8(image)
+    if chroma and segments.shape[0]:
+        extra = np.concatenate([_pieces(detector, channel) for channel in chroma])
+        if extra.shape[0]:
+            # The gray's merged pieces stand for its pieces: fewer to merge again.
+            completed = _long_lines(merge_collinear(np.concatenate([merged, extra]),
+                                                    MERGE_GAP * side), side, min_length)
+            holds = _holding(completed, segments)
+            segments = np.concatenate([completed[holds.any(axis=1)],
+                                       segments[~holds.any(axis=0)]])
+    # The detector's pieces stop short of a line's ends and at crossings; a bend there,
+    # outside the term, is as visible as one in the middle.
+    segments = _extended(segments, [gray, *chroma], EXTEND_GAP, EXTEND_ANGLE, EXTEND_REACH)
+    order = np.argsort(-np.abs(segments[:, 1] - segments[:, 0]), kind="stable")
+    return segments[order]
+
+
+def _pieces(detector: cv2.ximgproc.FastLineDetector, channel: NDArray[np.uint8]
+            ) -> NDArray[np.complex128]:
+    """The fast line detector's pieces of one channel, (P, 2) complex endpoints."""
+    found = detector.detect(channel)
     if found is None:
         return np.zeros((0, 2), np.complex128)
     ends = found.reshape(-1, 4).astype(np.float64)
-    pieces = np.stack([ends[:, 0] + 1j * ends[:, 1], ends[:, 2] + 1j * ends[:, 3]], axis=1)
-    segments = merge_collinear(pieces, MERGE_GAP * side)
+    return np.stack([ends[:, 0] + 1j * ends[:, 1], ends[:, 2] + 1j * ends[:, 3]], axis=1)
+
+
+def _long_lines(merged: NDArray[np.complex128], side: float, min_length: float
+                ) -> NDArray[np.complex128]:
+    """Merged pieces merged again across wider gaps when already long, then those at
+    least ``min_length`` of ``side`` long."""
     # Lines already long bridge wider gaps (an occluder, a stretch of busy texture):
     # a second pass over them alone, where chance alignments are rare.
-    long = np.abs(segments[:, 1] - segments[:, 0]) >= LONG_FRACTION * min_length * side
-    segments = np.concatenate([merge_collinear(segments[long], LONG_GAP * side),
-                               segments[~long]])
-    segments = segments[np.abs(segments[:, 1] - segments[:, 0]) >= min_length * side]
-    # The detector's pieces stop short of a line's ends and at crossings; a bend there,
-    # outside the term, is as visible as one in the middle.
-    segments = extend_along_edges(segments, gray)
-    order = np.argsort(-np.abs(segments[:, 1] - segments[:, 0]), kind="stable")
-    return segments[order]
+    length = np.abs(merged[:, 1] - merged[:, 0])
+    long = length >= LONG_FRACTION * min_length * side
+    segments = np.concatenate([merge_collinear(merged[long], LONG_GAP * side),
+                               merged[~long]])
+    return segments[np.abs(segments[:, 1] - segments[:, 0]) >= min_length * side]
+
+
+def _holding(outer: NDArray[np.complex128], inner: NDArray[np.complex128]
+             ) -> NDArray[np.bool_]:
+    """``(O, I)``: whether segment ``outer[o]`` holds ``inner[i]``, both of its endpoints
+    within twice :data:`MERGE_OFFSET` of it (across, and beyond its ends along it)."""
+    vector = outer[:, 1] - outer[:, 0]
+    length = np.abs(vector)
+    unit = vector / np.maximum(length, 1e-12)
+    # Inner endpoints in each outer segment's frame: (O, I, 2), along = real.
+    local = (inner[None] - outer[:, None, None, 0]) * np.conj(unit)[:, None, None]
+    reach = 2 * MERGE_OFFSET
+    inside = ((np.abs(local.imag) <= reach) & (local.real >= -reach)
+              & (local.real <= length[:, None, None] + reach))
+    return inside.all(axis=2)
 
 
 def extend_along_edges(
@@ -338,11 +390,12 @@ def extend_along_edges(
     continues.
 
     A step of one pixel beyond an end is supported when a Canny edge pixel (the fast line
-    detector's thresholds, :data:`CANNY_LOW`, :data:`CANNY_HIGH`) lies within
-    :data:`EXTEND_ACROSS` pixels across the segment and its gradient is within
-    ``max_angle`` of the segment's normal (an edge of the segment's orientation, not
-    texture crossing it). The end moves to the last supported step before a run of more
-    than ``max_gap`` unsupported ones, the image border, or ``reach`` of the longer side.
+    detector's thresholds, :data:`CANNY_LOW`, :data:`CANNY_HIGH`) of the gray, or of a
+    colour image's chroma (Cr or Cb), lies within :data:`EXTEND_ACROSS` pixels across the
+    segment and that channel's gradient there is within ``max_angle`` of the segment's
+    normal (an edge of the segment's orientation, not texture crossing it). The end
+    moves to the last supported step before a run of more than ``max_gap`` unsupported
+    ones, the image border, or ``reach`` of the longer side.
 
     The detector's pieces stop a few pixels short of a line's ends, and a line crossing
     another or passing over texture of its own contrast is cut into pieces too short to
@@ -376,16 +429,25 @@ def extend_along_edges(
         raise ValueError(f"max_angle must be in [0, 90] degrees, got {max_angle!r}")
     if not (_is_number(reach) and 0 <= reach < math.inf):
         raise ValueError(f"reach must be a finite fraction >= 0, got {reach!r}")
+    return _extended(seg, [gray, *_chroma_uint8(image)], max_gap, max_angle, reach)
+
+
+def _extended(seg: NDArray[np.complex128], channels: list[NDArray[np.uint8]], max_gap: int,
+              max_angle: float, reach: float) -> NDArray[np.complex128]:
+    """:func:`extend_along_edges` on checked arguments: ``channels``, gray first, are the
+    image's channels whose edges support a step."""
     length = np.abs(seg[:, 1] - seg[:, 0])
     seg = seg.copy()  # the caller's array is never written
-    steps = math.ceil(reach * max(gray.shape))
+    rows, cols = channels[0].shape
+    steps = math.ceil(reach * max(rows, cols))
     if seg.shape[0] == 0 or steps == 0:
         return seg
-    rows, cols = gray.shape
-    values = gray.astype(np.float32)
-    gx = cv2.Sobel(values, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(values, cv2.CV_32F, 0, 1, ksize=3)
-    edges = cv2.Canny(gray, CANNY_LOW, CANNY_HIGH) > 0
+    gradients = []
+    for channel in channels:  # two or four channels, not pixels
+        values = channel.astype(np.float32)
+        gradients.append((cv2.Sobel(values, cv2.CV_32F, 1, 0, ksize=3),
+                          cv2.Sobel(values, cv2.CV_32F, 0, 1, ksize=3),
+                          cv2.Canny(channel, CANNY_LOW, CANNY_HIGH) > 0))
     unit = np.where(length > 0, (seg[:, 1] - seg[:, 0]) / np.maximum(length, 1e-12), 1.0)
     # (N, 2) ends moving outwards: the first against the segment, the second along it.
     outwards = np.stack([-unit, unit], axis=1)
@@ -401,9 +463,10 @@ def extend_along_edges(
         col, row = np.rint(point.real).astype(np.intp), np.rint(point.imag).astype(np.intp)
         within = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
         col, row = np.clip(col, 0, cols - 1), np.clip(row, 0, rows - 1)
-        x, y = gx[row, col], gy[row, col]
-        aligned = np.abs(x * normal.real + y * normal.imag) >= cosine * np.hypot(x, y)
-        supported |= within & edges[row, col] & aligned
+        for gx, gy, edges in gradients:
+            x, y = gx[row, col], gy[row, col]
+            aligned = np.abs(x * normal.real + y * normal.imag) >= cosine * np.hypot(x, y)
+            supported |= within & edges[row, col] & aligned
     supported &= inside
     # The first step starting a run of max_gap + 1 misses (or leaving the image) stops the
     # extension; past the steps counts as a miss.
@@ -858,7 +921,11 @@ def _is_number(value: object) -> bool:
 
 
 def _gray_uint8(image: ArrayLike) -> NDArray[np.uint8]:
+    """The image's gray in uint8: RGB(A) weighted as ITU-R 601 luma; a uint8 or uint16
+    image scaled by its dtype's range, floats by 1 when they stay within [0, 1] and by
+    255 otherwise (the range below 0 shifted up)."""
     array = np.asarray(image)
+    full = _full_scale(array.dtype)
     if array.ndim == 3 and array.shape[2] in (3, 4):
         array = array[..., :3].astype(np.float32)
         array = array @ np.array([0.299, 0.587, 0.114], np.float32)
@@ -866,11 +933,36 @@ def _gray_uint8(image: ArrayLike) -> NDArray[np.uint8]:
         raise ValueError(f"image must be a (H, W) or (H, W, 3) array, got {array.shape}")
     if array.dtype == np.uint8:
         return np.ascontiguousarray(array)
+    return _scaled_uint8(array, full)
+
+
+def _chroma_uint8(image: ArrayLike) -> list[NDArray[np.uint8]]:
+    """The Cr and Cb channels (YCrCb) of an RGB(A) image in uint8, scaled as
+    :func:`_gray_uint8`; none for a gray image."""
+    array = np.asarray(image)
+    if array.ndim != 3 or array.shape[2] not in (3, 4):
+        return []
+    rgb = array[..., :3]
+    if rgb.dtype != np.uint8:
+        rgb = _scaled_uint8(rgb, _full_scale(array.dtype))
+    ycrcb = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YCrCb)
+    return [np.ascontiguousarray(ycrcb[..., 1]), np.ascontiguousarray(ycrcb[..., 2])]
+
+
+def _full_scale(dtype: np.dtype) -> float | None:
+    """The value of white of an unsigned integer dtype; None for others."""
+    if np.issubdtype(dtype, np.unsignedinteger):
+        return float(np.iinfo(dtype).max)
+    return None
+
+
+def _scaled_uint8(array: NDArray, full: float | None) -> NDArray[np.uint8]:
+    """``array`` to uint8 with ``full`` as white (None: 1 or 255 by its largest value)."""
     values = array.astype(np.float32)
     if not np.all(np.isfinite(values)):
         raise ValueError("image must be finite")
     low, high = float(values.min()), float(values.max())
-    top = 255.0 if high > 1.0 else 1.0
+    top = full if full is not None else (255.0 if high > 1.0 else 1.0)
     low = min(low, 0.0)
     return np.clip((values - low) * (255.0 / max(top - low, 1e-12)) + 0.5, 0, 255).astype(
         np.uint8)

@@ -625,12 +625,6 @@ def retarget(
         protected = mean_importance_per_face(grid, layers.protected, pixel_faces)
     weights = base_face_weights(grid, per_face, protected, floor, gamma)
     timings["mesh"] = geometry_seconds + time.perf_counter() - tic
-    if (out_width, out_height) == (cols, rows) and handles is None:
-        return dataclasses.replace(
-            _identity_result(source, grid, importance_small, weights, edge, float(floor),
-                             upright if boundary == "sliding" else 0.0, timings, started,
-                             interpolation, accuracy),
-            face_importance=per_face, face_protection=protected)
 
     tic = time.perf_counter()
     if found_lines is not None:
@@ -640,6 +634,17 @@ def retarget(
     else:
         found = given_lines  # a crop candidate's, or None without lines
     segments = _line_segments(found, importance_small, grid, line_min_length)
+    if (out_width, out_height) == (cols, rows) and handles is None:
+        if lines == "auto":
+            timings["lines"] = time.perf_counter() - tic
+        # The identity keeps every line straight: reported as kept, bending 0 (a crop
+        # that is the whole answer, too).
+        return dataclasses.replace(
+            _identity_result(source, grid, importance_small, weights, edge, float(floor),
+                             upright if boundary == "sliding" else 0.0, timings, started,
+                             interpolation, accuracy),
+            face_importance=per_face, face_protection=protected, lines=segments,
+            line_bending=np.zeros(segments.shape[0]))
     line_matrix = line_solver = remeasure = None
     keeps_lines = bool(segments.shape[0]) and line_weight > 0
     if boundary != "sliding":

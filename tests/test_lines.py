@@ -307,6 +307,67 @@ def test_detects_long_lines_over_texture_and_merges_a_dashed_one():
     assert np.all(np.diff(lengths) <= 0)  # longest first
 
 
+def half_navy(seed: int = 5) -> np.ndarray:
+    """An RGB texture, gray on the left half and navy on the right, the navy of the
+    brightness (luma) of a dark gray line drawn over it: the line is seen there by its
+    colour alone (a cable against a dark blue sky)."""
+    noise = textured(seed=seed).astype(np.float32) - 128
+    image = np.empty((*noise.shape, 3), np.float32)
+    image[:, :128] = (150, 150, 150)
+    image[:, 128:] = (14, 33, 140)  # luma 40, Cb 186
+    return np.clip(image + 0.3 * noise[..., None], 0, 255).astype(np.uint8)
+
+
+def luma(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def test_a_line_seen_by_its_colour_over_part_of_its_length_is_found_whole():
+    image = half_navy()
+    cv2.line(image, (10, 60), (245, 60), (40, 40, 40), 2, cv2.LINE_AA)
+    # Over the navy the line differs from the ground by about one gray level.
+    assert abs(int(luma(image)[60, 200]) - int(luma(image)[40, 200])) <= 3
+    # Found whole (its two edges, 2 px either side of the drawn middle).
+    assert covered(find_segments(image), 10 + 60j, 245 + 60j, 2.5) >= 0.9
+    # The gray alone sees the left half.
+    assert covered(find_segments(luma(image)), 10 + 60j, 245 + 60j, 2.5) <= 0.6
+    # So does the extension along the line's edges, given the gray alone.
+    # A piece along the line's lower edge ending 40 px into the navy (the reach is 77 px).
+    piece = np.array([[100 + 62j, 170 + 62j]])
+    assert extend_along_edges(piece, image)[0, 1].real >= 240
+    assert extend_along_edges(piece, luma(image))[0, 1].real <= 180
+
+
+def test_colour_completes_lines_of_the_gray_but_does_not_start_lines():
+    image = half_navy()
+    # Over the navy only: no brightness edge anywhere along it.
+    cv2.line(image, (140, 120), (250, 120), (40, 40, 40), 2, cv2.LINE_AA)
+    found = find_segments(image)
+    assert covered(found, 140 + 120j, 250 + 120j, 2.5) == 0.0
+    # A line of the gray where colour adds nothing is kept as the gray found it.
+    cv2.line(image, (10, 30), (120, 30), (230, 230, 230), 2, cv2.LINE_AA)
+    found, gray_found = find_segments(image), find_segments(luma(image))
+    assert covered(found, 10 + 30j, 120 + 30j, 2.5) >= 0.9
+    near = [np.abs(segments.mean(axis=1).imag - 30) < 5 for segments in (found, gray_found)]
+    np.testing.assert_array_equal(found[near[0]], gray_found[near[1]])
+
+
+@pytest.mark.parametrize("kind", ["uint16", "float32"])
+def test_an_image_of_another_dtype_gives_the_segments_of_its_uint8_copy(kind):
+    # The gray of a uint16 image was scaled as if it were 0-255 and saturated: no lines.
+    image = np.ascontiguousarray(data.astronaut()[::2, ::2])
+    other = image.astype(np.uint16) * 257 if kind == "uint16" else (
+        image.astype(np.float32) / 255)
+    expected = find_segments(image)
+    assert expected.shape[0] > 5
+    np.testing.assert_allclose(find_segments(other), expected, rtol=0, atol=1e-9)
+    gray = luma(image)
+    gray_other = gray.astype(np.uint16) * 257 if kind == "uint16" else (
+        gray.astype(np.float32) / 255)
+    np.testing.assert_allclose(find_segments(gray_other), find_segments(gray), rtol=0,
+                               atol=1e-9)
+
+
 def test_short_lines_are_dropped_and_texture_alone_gives_none():
     image = textured(seed=1)
     assert detect_lines(image, min_length=0.15).shape == (0, 2)

@@ -87,6 +87,38 @@ def test_a_similar_target_is_still_the_plain_resize():
     assert straight.line_bending.max() <= 1e-6 * 320
 
 
+def test_an_answer_of_the_input_s_own_size_reports_its_lines_straight():
+    """An output of the input's size is the identity, neither solved nor rendered; it
+    keeps every line straight and says so (it reported none)."""
+    image = lines_scene(1)
+    rows, cols = image.shape[:2]
+    same = run(image, size=(cols, rows), lines="auto")
+    assert same.diagnostics["shortcut"] == "identity"
+    expected = run(image, size=(cols // 2, rows // 2), crop="none", lines="auto").lines
+    np.testing.assert_allclose(same.lines, expected, rtol=0, atol=1e-9)
+    assert same.line_bending.shape == (expected.shape[0],)
+    assert not same.line_bending.any()
+    assert "lines" in same.timings
+    assert run(image, size=(cols, rows), lines="none").lines.shape == (0, 2)
+
+
+def test_a_uint16_input_keeps_the_lines_of_its_uint8_copy():
+    """Its gray had been scaled as if it were 0-255, saturated: no line was found."""
+    image = lines_scene(1)
+    wide = run(image.astype(np.uint16) * 257, aspect="1:1", crop="none", lines="auto")
+    narrow = run(image, aspect="1:1", crop="none", lines="auto")
+    assert narrow.lines.shape[0] >= 3
+    # The same lines, up to the working copy's rounding (uint8 after shrinking, finer for
+    # uint16): each one's middle within a pixel of a line of the other, along it.
+    assert wide.lines.shape == narrow.lines.shape
+    for one, other in ((wide.lines, narrow.lines), (narrow.lines, wide.lines)):
+        unit = (other[:, 1] - other[:, 0]) / np.abs(other[:, 1] - other[:, 0])
+        for middle in one.mean(axis=1):
+            across = np.abs(((middle - other[:, 0]) * np.conj(unit)).imag)
+            assert across.min() <= 1.0
+    assert wide.line_bending.max() <= narrow.line_bending.max() + 0.5
+
+
 def test_fixed_boundary_uses_no_lines():
     result = run(lines_scene(), aspect="1:1", crop="none", boundary="fixed", lines="auto")
     assert result.lines.shape == (0, 2)
