@@ -5,10 +5,10 @@ several pixels where the squeeze concentrates beside the object. This module
 
 1. finds the long straight segments of the image (:func:`detect_lines`: OpenCV's fast
    line detector, on a copy of the pipeline's input shrunk to :func:`detection_side`,
-   collinear pieces merged, extended along their own edge
-   (:func:`extend_along_edges`), segments inside important objects dropped: the face
-   weights already keep those, unless a line's part outside them is long enough to be a
-   line itself), and
+   collinear pieces merged, completed by the pieces of a colour image's chroma,
+   extended along their own edge (:func:`extend_along_edges`), segments inside
+   important objects dropped: the face weights already keep those, unless a line's part
+   outside them is long enough to be a line itself), and
 2. adds a quadratic penalty on their bending to the energy (:func:`line_energy_matrix`),
    so the solve stays one linear system, and
 3. measures how far each segment's image departs from a straight line
