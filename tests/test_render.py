@@ -759,6 +759,16 @@ def _residual_of_the_warp(mesh, deformed, shape, source_map, family):
     clipped = (np.clip(z.real, low.real, high.real)
                + 1j * np.clip(z.imag, low.imag, high.imag))
     faces = locate(mesh, clipped)
+    # Within the margin of the mesh's outline between its corners too (a hexagon mesh's
+    # outline is jagged, its bounding box holds points outside every face): the face
+    # found a margin's step away, in one of eight directions, as the kernel's face test
+    # accepts a point that close to its face.
+    for angle in np.arange(8) * np.pi / 4:
+        lost = np.flatnonzero(faces < 0)
+        if not lost.size:
+            break
+        stepped = clipped[lost] + _raster.INSIDE_MARGIN * np.exp(1j * angle)
+        faces[lost] = locate(mesh, stepped)
     residual = np.full(z.shape, np.inf)
     near = (faces >= 0) & (np.abs(clipped - z) <= _raster.INSIDE_MARGIN)
     values = barycentric_coordinates(mesh.vertices[mesh.faces[faces[near]]], clipped[near],
@@ -779,12 +789,12 @@ def _residual_of_the_warp(mesh, deformed, shape, source_map, family):
     ] for accuracy in ("fast", "exact")),
     # The numpy engine (MLS).
     ("coins", (150, 84), "1:1", "mls", "exact"),
-    pytest.param("coins", (100, 100), "16:9", "mls", "exact", marks=pytest.mark.xfail(
-        strict=True, reason="the numpy engine takes a preimage off the image: a hexagon "
-        "border face (x from -6 to 6 px) folded over the output's corner claims pixel "
-        "(27, 8), and its MLS map has a solution inside the face at x = -5.9, which the "
-        "face test accepts; not reported. Seen since the importance's texture channel "
-        "changed this warp; the compiled engine's families pass on it")),
+    # A hexagon border face (x from -6 to 6 px) overlapping itself claims pixel (27, 8),
+    # whose source lies 0.018 px outside the face's slanted edge, within the face test's
+    # margin: the face's MLS map takes it exactly onto the pixel. The residual read it as
+    # infinitely far (outside every face) until it honoured the margin on the outline
+    # between the mesh's corners too.
+    ("coins", (100, 100), "16:9", "mls", "exact"),
     ("coins", (188, 106), "1:1", "mls", "fast"),
     ("astronaut", (160, 160), "16:9", "mls", "fast"),
 ])
