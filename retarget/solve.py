@@ -113,7 +113,6 @@ LDL_TIGHTENING = 100.0
 LDL_TIGHTENINGS = 2
 #: Most iterative refinement steps of an LDL^T solve.
 REFINEMENT_STEPS = 10
-_TINY = float(np.finfo(float).tiny)
 #: Relative residual at which refinement stops. On the pipeline's systems the first LDL^T
 #: solve leaves 1e-9 to 1e-6, one step 1e-15 to 3e-11, two steps at most 4e-14, three
 #: rounding level (1e-16).
@@ -122,6 +121,9 @@ REFINEMENT_TOLERANCE = 1e-14
 #: point rows is made again with a smaller ``delta`` (:meth:`_QuasiDefiniteLDL.solve`),
 #: while it may still shrink: at that rate the steps left would not reach rounding.
 REFINEMENT_SLOW = 0.1
+#: The smallest positive double: a scale of 0 (all zero right-hand side and solution)
+#: divides by it instead.
+_TINY = float(np.finfo(float).tiny)
 #: Factorisation methods of :class:`ConformalSolver`.
 METHODS = ("auto", "ldl", "lu")
 #: SuperLU's panel size (scipy's default 10). On singular KKT systems its supernodal
