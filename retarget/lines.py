@@ -303,7 +303,7 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
     place it takes; the gray's other lines stay as they are. A line of one brightness
     with its background along part of its length is found in full: a dark line over a
     dark blue sky differs from it by 1 gray level and by 11 in Cb, and the gray alone
-    had found 70-80 % of such lines, their uncovered ends bending by up to 16 px
+    had found 70-97 % of such lines, their uncovered ends bending by up to 16 px
     (bench/lines.py, held-out scenes at 640 px). Chroma does not start lines of its own:
     detected in every channel alike, lines went from 8 to 19 on ``skimage.data.retina``
     (its vessels) and from 9 to 18 on ``astronaut`` (folds of the suit).
