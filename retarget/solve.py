@@ -925,7 +925,6 @@ class _QuasiDefiniteLDL:
         self._n = n
         self._g = g_f
         self._point_rows = point_rows
-        self._probing = False  # during the condition probe (_probe_solve)
         self._g_t = g_f.T.tocsr()
         gram = (self._g_t @ g_f).tocsc() if rows else sp.csc_matrix((n, n))
         self._gram = gram
@@ -980,26 +979,16 @@ class _QuasiDefiniteLDL:
         self.condition = None
         if not probe:
             return
+        probe_solve = functools.partial(self.solve, points_to_rounding=False)
         if scale is None:
-            growth = _condition_probe(self._probe_solve, n + rows, np.float64)
+            growth = _condition_probe(probe_solve, n + rows, np.float64)
             norm = self.system_norm
         else:
-            growth = _condition_probe(self._probe_solve, n + rows, np.float64, n)
+            growth = _condition_probe(probe_solve, n + rows, np.float64, n)
             norm = self._kkt_norm(scale)
         if growth > CONDITION_LIMIT / norm:
             raise _vanishing_pivot()
         self.condition = growth * norm
-
-    def _probe_solve(self, rhs: NDArray) -> NDArray:
-        """:meth:`solve` for the condition probe, which reads only the solution's size:
-        the points' rows are not refined on their own scale, so the probe leaves
-        ``delta`` as the solves that follow would find it without the probe (a solver that
-        skips the probe gives the same bits)."""
-        self._probing = True
-        try:
-            return self.solve(rhs)
-        finally:
-            self._probing = False
 
     def _numeric(self) -> None:
         """CHOLMOD's numeric factorisation of ``P`` for the current ``Q``, rho, delta."""
@@ -1038,7 +1027,7 @@ class _QuasiDefiniteLDL:
         x = self._symbolic.solve(top + self._g_t @ (bottom / self._delta))
         return np.concatenate([x, (self._g @ x - bottom) / self._delta])
 
-    def solve(self, rhs: NDArray) -> NDArray:
+    def solve(self, rhs: NDArray, points_to_rounding: bool = True) -> NDArray:
         """``[x; mu]`` for ``[[Q, G^T], [G, 0]] [x; mu] = rhs``: (V + L,) or (V + L, k).
 
         Refinement contracts the error by about ``delta |(G H^-1 G^T)^-1|`` a step, and
@@ -1055,11 +1044,14 @@ class _QuasiDefiniteLDL:
         a thousandfold weight spread. A solve with point rows whose refinement stalls or
         contracts by less than :data:`REFINEMENT_SLOW` a step is tightened at once (the
         border's rows alone keep the system's criterion: no extra steps in a job without
-        handles).
+        handles). ``points_to_rounding=False`` (the condition probe, which reads only the
+        solution's size) keeps the system's criterion for them too, so the probe leaves
+        ``delta`` as the solves after it would find it without the probe (a solver that
+        skips the probe gives the same bits).
         """
         while True:
             try:
-                return self._refined_solve(rhs)
+                return self._refined_solve(rhs, points_to_rounding)
             except _InaccurateLDL:
                 if self._tightenings >= LDL_TIGHTENINGS or not self._g.shape[0]:
                     raise
@@ -1067,20 +1059,21 @@ class _QuasiDefiniteLDL:
             self._tightenings += 1
             self._numeric()
 
-    def _refined_solve(self, rhs: NDArray) -> NDArray:
+    def _refined_solve(self, rhs: NDArray, points_to_rounding: bool) -> NDArray:
         """:meth:`solve` at the current ``delta``."""
         if not self._factored:
             raise ValueError("the last refactorisation failed: the system is singular")
         rhs = np.asarray(rhs, dtype=np.float64)
         if rhs.ndim == 2:  # the columns one by one (each refined on its own)
-            return np.stack([self.solve(column) for column in rhs.T], axis=1)
+            return np.stack([self.solve(column, points_to_rounding) for column in rhs.T],
+                            axis=1)
         n = self._n
         b = rhs.copy()
         if self._g.shape[0]:
             b[:n] += self._rho * (self._g_t @ rhs[n:])
         scale_b = float(np.abs(b).max(initial=0.0))
         points = slice(n, n + self._point_rows)
-        refine_points = self._point_rows > 0 and not self._probing
+        refine_points = self._point_rows > 0 and points_to_rounding
         scale_points = float(np.abs(b[points]).max(initial=0.0))
         solution = self._regularised_solve(b)
         # The best iterate and its residual (the check below reads it: no product again).

@@ -952,11 +952,11 @@ def test_a_stalled_refinement_tightens_the_regularisation_before_giving_ldl_up(
     original = _QuasiDefiniteLDL._refined_solve
     deltas = []
 
-    def stalling(self, rhs):
+    def stalling(self, rhs, points_to_rounding):
         deltas.append(self._delta)
         if len(deltas) <= stalls:
             raise _InaccurateLDL("refinement stalled")
-        return original(self, rhs)
+        return original(self, rhs, points_to_rounding)
 
     monkeypatch.setattr(_QuasiDefiniteLDL, "_refined_solve", stalling)
     solver = ConformalSolver(matrix, constraints, probe=False)
