@@ -21,13 +21,15 @@ megapixel photo thus pays for a quarter-megapixel analysis.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import math
 import os
 import re
 import threading
-from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -197,9 +199,18 @@ def importance_layers(
     user_map: ArrayLike | None = None,
     protect_mask: ArrayLike | None = None,
     mode: Literal["add", "replace"] = "add",
+    threads: int | None = 1,
 ) -> ImportanceLayers:
-    """Importance and protection at the resolution of ``image`` (see :func:`importance_map`)."""
+    """Importance and protection at the resolution of ``image`` (see :func:`importance_map`).
+
+    ``threads``: None or more than 1 runs the face detector in a thread of its own while
+    the other cues are computed (OpenCV releases the GIL in both); 1 runs them in turn.
+    The result is the same either way.
+    """
     weights = _method_weights(method)
+    threads = check_integer(threads, "threads", optional=True)
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be >= 1 or None, got {threads!r}")
     if mode not in ("add", "replace"):
         raise ValueError(f"mode must be 'add' or 'replace', got {mode!r}")
     if mode == "replace" and user_map is None and protect_mask is None:
@@ -209,7 +220,7 @@ def importance_layers(
     if not reads_image(weights, mode):
         automatic = np.zeros(shape, dtype=np.float32)
     else:
-        automatic, faces = _automatic(image, weights)
+        automatic, faces = _automatic(image, weights, concurrent=threads != 1)
         protected = np.maximum(protected, faces)
     combined = combine_user_map(automatic, user_map=user_map, protect_mask=protect_mask,
                                 mode=mode)
@@ -565,8 +576,13 @@ def _method_weights(method: str | Mapping[str, float]) -> dict[str, float]:
     return weights
 
 
-def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, FloatMap]:
+def _automatic(image: NDArray, weights: Mapping[str, float], concurrent: bool = False
+               ) -> tuple[FloatMap, FloatMap]:
     """The blended cues with faces raised to their weight, and the face mask alone.
+
+    ``concurrent``: detect the faces in a thread of their own meanwhile. At 1 MP the
+    cascade is 16 ms on one core (9 ms on two) and the other cues 10 ms, which OpenCV
+    barely parallelises: in turn on two cores 19 ms, together 14 ms.
 
     With ``objects`` in the blend, the other cues count only near salient objects
     (:func:`_near_objects`): edges and saliency then add the parts of an object whose
@@ -576,6 +592,35 @@ def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, 
     shape = image.shape[:2]
     small, _ = working_image(image, ANALYSIS_SIDE)
     bgr, gray = _as_bgr_and_gray(small)
+    detect_faces = weights.get("faces", 0.0) > 0
+    # Faces are detected on the input's gray shrunk, not on the gray of the shrunk input:
+    # the two differ by one level on about a seventh of the pixels, enough to change
+    # detections (7 of 192 test scenes). They are the same image only when nothing was
+    # shrunk.
+    face_gray = gray if small is image else None
+    with (ThreadPoolExecutor(1, thread_name_prefix="retarget-faces")
+          if concurrent and detect_faces else contextlib.nullcontext()) as executor:
+        pending = (executor.submit(_faces_of, image, face_gray)
+                   if executor is not None else None)
+        blend = _blended_cues(bgr, gray, weights)
+        faces = np.zeros(shape, dtype=np.float32)
+        if detect_faces:
+            faces = pending.result() if pending is not None else _faces_of(image, face_gray)
+    if blend.shape != shape:
+        blend = cv2.resize(blend, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    if detect_faces:
+        blend = np.maximum(blend, np.float32(min(weights["faces"], 1.0)) * faces)
+    return blend, faces
+
+
+def _faces_of(image: NDArray, gray: NDArray[np.uint8] | None) -> FloatMap:
+    """:func:`_faces` of ``gray``, or of ``image``'s gray when None."""
+    return _faces(_as_gray(image) if gray is None else gray)
+
+
+def _blended_cues(bgr: NDArray[np.uint8], gray: NDArray[np.uint8],
+                  weights: Mapping[str, float]) -> FloatMap:
+    """The weighted blend of every cue but the faces, at the analysis size."""
     blend = np.zeros(gray.shape, dtype=np.float32)
     total = 0.0
     # The objects' texture channel and the edges cue read the same gradient: made once.
@@ -602,17 +647,7 @@ def _automatic(image: NDArray, weights: Mapping[str, float]) -> tuple[FloatMap, 
         top = _percentile(blend, 99.0)
         if len(weights.keys() & {*cues, "objects"}) > 1 and top > 0.05:
             blend = np.clip(blend / np.float32(top), 0.0, 1.0)
-    if blend.shape != shape:
-        blend = cv2.resize(blend, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
-    faces = np.zeros(shape, dtype=np.float32)
-    if weights.get("faces", 0.0) > 0:
-        # Faces are detected on the input's gray shrunk, not on the gray of the shrunk
-        # input: the two differ by one level on about a seventh of the pixels, enough to
-        # change detections (7 of 192 test scenes). They are the same image only when
-        # nothing was shrunk.
-        faces = _faces(gray if small is image else _as_gray(image))
-        blend = np.maximum(blend, np.float32(min(weights["faces"], 1.0)) * faces)
-    return blend, faces
+    return blend
 
 
 def _as_bgr_and_gray(image: NDArray) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
@@ -928,9 +963,10 @@ def _faces(gray: NDArray[np.uint8]) -> FloatMap:
     small, factor = working_image(gray, FACE_DETECTION_SIDE)
     # Faces under a twelfth of the shorter side span a few cells at most.
     smallest = max(20, min(small.shape) // 12)
-    found = _cascade().detectMultiScale(
-        cv2.equalizeHist(small), scaleFactor=1.25, minNeighbors=6, minSize=(smallest, smallest)
-    )
+    equalised = cv2.equalizeHist(small)
+    with _cascade() as cascade:
+        found = cascade.detectMultiScale(equalised, scaleFactor=1.25, minNeighbors=6,
+                                         minSize=(smallest, smallest))
     for x, y, w, h in np.asarray(found, dtype=np.float64).reshape(-1, 4) * factor:
         # A handful of faces, not pixels: a loop is fine.
         centre = (round(x + w / 2), round(y + h / 2))
@@ -951,12 +987,25 @@ def _spectral_residual_saliency():
     return obj
 
 
-def _cascade() -> cv2.CascadeClassifier:
-    cascade = getattr(_LOCAL, "face_cascade", None)
+#: Loaded face cascades not in use: an OpenCV cascade is not safe to share between
+#: threads, and loading one takes milliseconds, so each is lent to one detection at a time
+#: (the pipeline detects in a thread of its own, a new one each job).
+_IDLE_CASCADES: list[cv2.CascadeClassifier] = []
+_CASCADES_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _cascade() -> Iterator[cv2.CascadeClassifier]:
+    """A face cascade of this thread's own for the ``with`` block."""
+    with _CASCADES_LOCK:
+        cascade = _IDLE_CASCADES.pop() if _IDLE_CASCADES else None
     if cascade is None:
         path = os.path.join(cv2.data.haarcascades, "haarcascade_frontalface_default.xml")
         cascade = cv2.CascadeClassifier(path)
         if cascade.empty():
             raise RuntimeError(f"could not load OpenCV's face cascade from {path}")
-        _LOCAL.face_cascade = cascade
-    return cascade
+    try:
+        yield cascade
+    finally:
+        with _CASCADES_LOCK:
+            _IDLE_CASCADES.append(cascade)

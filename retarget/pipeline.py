@@ -609,7 +609,7 @@ def retarget(
                        if detect and executor is not None else None)
         layers = importance_layers(
             small, importance, user_map=importance_map, protect_mask=protect_mask,
-            mode=importance_mode,
+            mode=importance_mode, threads=threads,
         )
         importance_small = layers.importance
         timings["importance"] = time.perf_counter() - tic

@@ -335,6 +335,27 @@ def test_fast_paths_give_the_plain_computations_maps(monkeypatch, name):
     assert fast.protected.any() == (name == "astronaut")
 
 
+@pytest.mark.parametrize("shrunk", [False, True])
+def test_faces_detected_meanwhile_give_the_same_layers(shrunk):
+    """threads=None and 2 detect the faces in a thread of their own while the other cues
+    run: the same layers, bit for bit, as threads=1, with the face found (the input's
+    gray shrunk, or the cues' own gray at the analysis size)."""
+    image = cv2.resize(data.astronaut()[:384], (257, 193) if shrunk else (256, 192),
+                       interpolation=cv2.INTER_AREA)
+    alone = importance_layers(image, threads=1)
+    assert alone.protected.any()
+    for threads in (None, 2):
+        meanwhile = importance_layers(image, threads=threads)
+        np.testing.assert_array_equal(meanwhile.importance, alone.importance)
+        np.testing.assert_array_equal(meanwhile.protected, alone.protected)
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, "2", True])
+def test_importance_layers_rejects_a_bad_thread_count(threads):
+    with pytest.raises(ValueError, match="threads"):
+        importance_layers(np.zeros((64, 64, 3), np.uint8), threads=threads)
+
+
 def test_faces_are_detected_on_the_inputs_gray_shrunk():
     """Not on the gray of the copy shrunk for the cues: the two differ by a gray level here
     and there, which moves the astronaut's face."""
