@@ -580,9 +580,10 @@ def _automatic(image: NDArray, weights: Mapping[str, float], concurrent: bool = 
                ) -> tuple[FloatMap, FloatMap]:
     """The blended cues with faces raised to their weight, and the face mask alone.
 
-    ``concurrent``: detect the faces in a thread of their own meanwhile. At 1 MP the
-    cascade is 16 ms on one core (9 ms on two) and the other cues 10 ms, which OpenCV
-    barely parallelises: in turn on two cores 19 ms, together 14 ms.
+    ``concurrent``: detect the faces in a thread of their own meanwhile. For a 1 MP input
+    the cascade took 16 ms on one core and 9 ms on two, the other cues 10 ms on either
+    (OpenCV barely spreads them); ``astronaut`` at the 1 MP map's size took 24.6-28.5 ms
+    in turn and 20.1-22.7 ms together (least of 15 calls, two rounds).
 
     With ``objects`` in the blend, the other cues count only near salient objects
     (:func:`_near_objects`): edges and saliency then add the parts of an object whose
@@ -996,7 +997,7 @@ _CASCADES_LOCK = threading.Lock()
 
 @contextlib.contextmanager
 def _cascade() -> Iterator[cv2.CascadeClassifier]:
-    """A face cascade of this thread's own for the ``with`` block."""
+    """A face cascade lent for the ``with`` block: no other thread uses it meanwhile."""
     with _CASCADES_LOCK:
         cascade = _IDLE_CASCADES.pop() if _IDLE_CASCADES else None
     if cascade is None:
