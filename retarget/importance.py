@@ -208,9 +208,7 @@ def importance_layers(
     The result is the same either way.
     """
     weights = _method_weights(method)
-    threads = check_integer(threads, "threads", optional=True)
-    if threads is not None and threads < 1:
-        raise ValueError(f"threads must be >= 1 or None, got {threads!r}")
+    threads = check_integer(threads, "threads", optional=True)  # >= 1 or None
     if mode not in ("add", "replace"):
         raise ValueError(f"mode must be 'add' or 'replace', got {mode!r}")
     if mode == "replace" and user_map is None and protect_mask is None:

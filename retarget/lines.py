@@ -323,8 +323,9 @@ def find_segments(image: ArrayLike, min_length: float = DEFAULT_MIN_LENGTH
         PIECE_LENGTH, FLD_DISTANCE, CANNY_LOW, CANNY_HIGH, 3, False)
     merged = merge_collinear(_pieces(detector, gray), MERGE_GAP * side)
     segments = _long_lines(merged, side, min_length)
-    chroma = _chroma_uint8(image)
-    if chroma and segments.shape[0]:
+    # Without a line of the gray there is nothing to complete or extend.
+    chroma = _chroma_uint8(image) if segments.shape[0] else []
+    if chroma:
         extra = np.concatenate([_pieces(detector, channel) for channel in chroma])
         if extra.shape[0]:
             # The gray's merged pieces stand for its pieces: fewer to merge again.
