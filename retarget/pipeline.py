@@ -779,6 +779,25 @@ def _rendered(
 
 #: Most rounds of local stiffening before blending the weights towards uniform.
 FOLDOVER_ROUNDS = 8
+#: Rounds in a row that leave at least as many relevant folds as the fewest so far, after
+#: which local stiffening without a line term stops (:func:`_solve_without_foldovers`).
+#: At strong changes the rounds then only move the squeeze from one light row to the next
+#: (the folds of ``coffee`` at 300 x 800 -> 16:9 went 30 30 25 29 30 36 53 52 43), and
+#: every such round spreads stiffness into the faces the blends then squash. Measured
+#: against the full eight rounds (``lines="none"``, ``crop="auto"`` unless said):
+#: 10 photos of skimage.data at 640 x 427 and 300 x 800 to 21:9, 16:9, 9:16, 1:3, 3:1
+#: and 1:1, 524 -> 431 rounds, the importance-weighted distortion and shrinking
+#: (:func:`retarget.crop.warp_score`) summed 238.0 -> 223.2, 20 of the 120 better by over
+#: 5 %, 4 worse; bench/lines.py's random scenes (seeds 12-35, 480 px) at 4:3 -> 1:3,
+#: 9:16 -> 16:9, 3:4 -> 21:9 and 1:1 -> 3:1, the objects' proportion change (a factor)
+#: 1.837 -> 1.619 on average with ``crop="none"`` (worst 5.96 -> 4.92; 18 of 108 cases
+#: better by over 0.01, 4 worse; rounds 516 -> 453) and 1.201 -> 1.170 with the crop
+#: (worst 4.88 -> 3.23; 5 better, 1 worse); 2 rounds made 16 and 5 of them worse.
+#: Nothing changed at the moderate changes of ``bench/objects.py`` and
+#: ``bench/pipeline.py`` (1 MP), whose folds never stall that long. With a line term its
+#: passes keep every round: stopping them too took the objects at 4:3 -> 1:3 from about
+#: 2.5 to 4.0 (the plain stretch's) in 28 of those 108 cases.
+FOLDOVER_STALL = 3
 #: Factor on the weight of a folded face and its neighbours each round. A folded face
 #: itself (negative area) also counts as about to fold, so it takes
 #: :data:`FOLDOVER_NEAR_STIFFENING`; this is what its neighbours take. Over the 18 photos of
@@ -1019,10 +1038,13 @@ def _solve_without_foldovers(
     (one folded over a side, its edge on the side where the border points stay, meets
     it).
 
-    1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds, up to
-       :data:`FOLDOVER_MAX_WEIGHT` times the largest original weight (above the
-       importance of any face: where unimportant cells cannot absorb a squeeze, important
-       ones must share it). Each round multiplies the weight of
+    1. Local stiffening, up to :data:`FOLDOVER_ROUNDS` rounds (without a line term,
+       fewer if :data:`FOLDOVER_STALL` rounds in a row leave no fewer folds than the
+       fewest so far: the squeeze is then too strong for the light faces, and the blends
+       of step 3 take over), up to :data:`FOLDOVER_MAX_WEIGHT` times the largest
+       original weight (above the importance of any face: where unimportant cells cannot
+       absorb a squeeze, important ones must share it). Each round multiplies the weight
+       of
 
        - every relevant folded face and the faces sharing a vertex with it by
          :data:`FOLDOVER_STIFFENING`;
@@ -1132,10 +1154,13 @@ def _solve_without_foldovers(
         return deformed, weights, matrix, rounds
 
     def stiffen_locally() -> None:
-        """Up to FOLDOVER_ROUNDS rounds of local stiffening from the current solution."""
+        """Up to FOLDOVER_ROUNDS rounds of local stiffening from the current solution;
+        without a line term, ended by FOLDOVER_STALL rounds in a row with no fewer folds
+        than the fewest so far."""
         nonlocal deformed, matrix, folded, weights, term, rounds
+        fewest, stalled = int(folded.sum()), 0
         for _ in range(FOLDOVER_ROUNDS):
-            if not folded.any():
+            if not folded.any() or (line_matrix is None and stalled >= FOLDOVER_STALL):
                 return
             stiffer = round_weights(weights, deformed, folded)
             try:
@@ -1149,6 +1174,8 @@ def _solve_without_foldovers(
                 return
             weights, term = stiffer, measured
             rounds += 1
+            count = int(folded.sum())
+            fewest, stalled = (count, 0) if count < fewest else (fewest, stalled + 1)
 
     def round_weights(weights: NDArray[np.float64], deformed: NDArray[np.complex128],
                       folded: NDArray[np.bool_]) -> NDArray[np.float64]:

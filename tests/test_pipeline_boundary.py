@@ -142,6 +142,51 @@ def test_a_round_too_ill_conditioned_to_solve_ends_the_stiffening(monkeypatch):
 
 
 
+@pytest.mark.parametrize("with_lines", [False, True])
+def test_rounds_that_cure_no_fold_give_way_to_the_blends(monkeypatch, with_lines):
+    """Without a line term, FOLDOVER_STALL rounds in a row that leave no fewer folds than
+    the fewest so far end the local stiffening (a round with fewer starts the count
+    again) and the blends follow; with a line term its pass keeps every round."""
+    grid, weights, width, height = pipeline_problem("coffee", "9:16")
+    constraints = sliding_border(grid, width, height)
+    real = pipeline._refactoring_solve(grid, "mean_value", constraints)
+    line_matrix = sp.csr_matrix(np.eye(3)) if with_lines else None
+    calls = []
+
+    def solve(trial, term=None):
+        calls.append((trial.copy(), term))
+        return real(trial)
+
+    # Folds per solve, whatever the solution: 3, 3, then 2 for ever, none once blending.
+    counts = iter([3, 3] + [2] * 100)
+
+    def scripted_folds(polygons, target_width, target_height):
+        folded = np.zeros(polygons.shape[0], dtype=bool)
+        blending = len(calls) > 1 and not np.all(calls[-1][0] >= weights * (1 - 1e-12))
+        folded[:0 if blending else next(counts)] = True
+        return folded
+
+    monkeypatch.setattr(pipeline, "_relevant_folds", scripted_folds)
+    _, final, _, rounds = pipeline._solve_without_foldovers(
+        grid, "mean_value", weights, constraints, width, height, line_matrix, solve=solve,
+        remeasure=(lambda solution: line_matrix) if with_lines else None)
+    stiffened = [trial for trial, _ in calls if np.all(trial >= weights * (1 - 1e-12))]
+    first_pass = [term for _, term in calls[:1 + pipeline.FOLDOVER_ROUNDS]]
+    if with_lines:
+        # The first solve and every round of the first pass hold the whole term.
+        assert all(term is None or term is line_matrix for term in first_pass)
+        assert len(stiffened) > 1 + pipeline.FOLDOVER_ROUNDS
+    else:
+        # The first solve (3 folds), a round with 3, one with 2 (the fewest: the count
+        # starts again), FOLDOVER_STALL more with 2; then the first blend, fold-free.
+        assert len(stiffened) == 3 + pipeline.FOLDOVER_STALL
+        assert len(calls) == len(stiffened) + 1 and rounds == len(calls) - 1
+        mean = float(np.exp(np.log(stiffened[-1]).mean()))
+        blend = stiffened[-1] ** (1 - pipeline.FOLDOVER_BLENDS[0]) * mean ** (
+            pipeline.FOLDOVER_BLENDS[0])
+        np.testing.assert_allclose(final, blend, rtol=1e-12)
+
+
 def test_a_round_stiffens_a_fold_more_than_its_neighbours():
     """One round's factors: a relevant folded face (negative area, so also about to fold)
     takes FOLDOVER_NEAR_STIFFENING; a face sharing a vertex with it takes at least
