@@ -783,20 +783,20 @@ FOLDOVER_ROUNDS = 8
 #: which local stiffening without a line term stops (:func:`_solve_without_foldovers`).
 #: At strong changes the rounds then only move the squeeze from one light row to the next
 #: (the folds of ``coffee`` at 300 x 800 -> 16:9 went 30 30 25 29 30 36 53 52 43), and
-#: every such round spreads stiffness into the faces the blends then squash. Measured
-#: against the full eight rounds (``lines="none"``, ``crop="auto"`` unless said):
-#: 10 photos of skimage.data at 640 x 427 and 300 x 800 to 21:9, 16:9, 9:16, 1:3, 3:1
-#: and 1:1, 524 -> 431 rounds, the importance-weighted distortion and shrinking
-#: (:func:`retarget.crop.warp_score`) summed 238.0 -> 223.2, 20 of the 120 better by over
-#: 5 %, 4 worse; bench/lines.py's random scenes (seeds 12-35, 480 px) at 4:3 -> 1:3,
-#: 9:16 -> 16:9, 3:4 -> 21:9 and 1:1 -> 3:1, the objects' proportion change (a factor)
-#: 1.837 -> 1.619 on average with ``crop="none"`` (worst 5.96 -> 4.92; 18 of 108 cases
-#: better by over 0.01, 4 worse; rounds 516 -> 453) and 1.201 -> 1.170 with the crop
-#: (worst 4.88 -> 3.23; 5 better, 1 worse); 2 rounds made 16 and 5 of them worse.
-#: Nothing changed at the moderate changes of ``bench/objects.py`` and
-#: ``bench/pipeline.py`` (1 MP), whose folds never stall that long. With a line term its
-#: passes keep every round: stopping them too took the objects at 4:3 -> 1:3 from about
-#: 2.5 to 4.0 (the plain stretch's) in 28 of those 108 cases.
+#: every such round spreads stiffness into the faces the blends then squash. Against the
+#: full eight rounds (``bench/folds.py``, ``lines="none"``): 10 photos of skimage.data at
+#: 640 x 427 and 300 x 800 to 21:9, 16:9, 9:16, 1:3, 3:1 and 1:1, 524 -> 431 rounds, the
+#: importance-weighted distortion and shrinking (:func:`retarget.crop.warp_score`)
+#: 1.984 -> 1.860 on average (worst 9.52 -> 7.28; 20 of the 120 better by over 5 %, 4
+#: worse); 96 generated scenes with known masks at 4:3 -> 1:3, 9:16 -> 16:9, 3:4 -> 21:9
+#: and 1:1 -> 3:1, the worst object's proportion change 1.833 -> 1.572 with
+#: ``crop="none"`` (worst 5.96 -> 4.92; 17 better by over 0.01, 3 worse) and
+#: 1.186 -> 1.159 with ``crop="auto"`` (worst 4.88 -> 3.23; 3 better, 1 worse). Two
+#: rounds made about four times as many scenes worse. Nothing changed at the moderate
+#: changes of ``bench/objects.py`` and ``bench/pipeline.py`` (1 MP), whose folds never
+#: stall that long. With a line term its passes keep every round: stopping them too took
+#: the objects at 4:3 -> 1:3 from about 2.5 to 4.0 (the plain stretch's) in 28 of 108
+#: generated cases, the blends then having to reach uniform weights.
 FOLDOVER_STALL = 3
 #: Factor on the weight of a folded face and its neighbours each round. A folded face
 #: itself (negative area) also counts as about to fold, so it takes
