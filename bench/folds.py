@@ -70,9 +70,9 @@ def _summary(label: str, rows: list[tuple[dict, dict, dict]], margin, relative: 
     rounds = {rule: sum(row[0][rule] for row in rows) for rule in RULES}
     seconds = {rule: sum(row[1][rule] for row in rows) for rule in RULES}
     values = {rule: np.array([row[2][rule] for row in rows]) for rule in RULES}
-    step = (lambda v: v * margin) if relative else (lambda v: margin)
-    better = int(np.sum(values["stall"] + step(values["full"]) < values["full"]))
-    worse = int(np.sum(values["stall"] > values["full"] + step(values["full"])))
+    tolerance = values["full"] * margin if relative else margin
+    better = int(np.sum(values["stall"] + tolerance < values["full"]))
+    worse = int(np.sum(values["stall"] > values["full"] + tolerance))
     print(f"{label}: {len(rows)} cases, rounds {rounds['full']} -> {rounds['stall']}, "
           f"time {seconds['full']:.2f} -> {seconds['stall']:.2f} s "
           f"(stall / full {seconds['stall'] / seconds['full']:.2f}), mean "

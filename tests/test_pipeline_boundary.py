@@ -141,7 +141,6 @@ def test_a_round_too_ill_conditioned_to_solve_ends_the_stiffening(monkeypatch):
             grid, "mean_value", weights, constraints, width, height, solve=failing_first)
 
 
-
 @pytest.mark.parametrize("with_lines", [False, True])
 def test_rounds_that_cure_no_fold_give_way_to_the_blends(monkeypatch, with_lines):
     """Without a line term, FOLDOVER_STALL rounds in a row that leave no fewer folds than
