@@ -8,13 +8,30 @@ from typing import Literal, overload
 
 import numpy as np
 
-__all__ = ["DEFAULT_UPRIGHT", "LINE_MODES", "MAX_UPRIGHT", "check_integer",
-           "check_lines_mode", "check_upright", "is_integer"]
+__all__ = ["DEFAULT_LINE_MIN_LENGTH", "DEFAULT_LINE_WEIGHT", "DEFAULT_UPRIGHT", "LINE_MODES",
+           "MAX_LINE_WEIGHT", "MAX_UPRIGHT", "check_integer", "check_line_min_length",
+           "check_line_weight", "check_lines_mode", "check_upright", "is_integer"]
 
 #: Values of the ``lines`` switch (:mod:`retarget.lines`, which re-exports it and its
 #: check: they live here so that the CLI's parent process checks ``--lines`` without
 #: importing scipy).
 LINE_MODES = ("auto", "none")
+#: Default shortest segment kept, as a fraction of the image's longer side
+#: (:data:`retarget.lines.DEFAULT_MIN_LENGTH`; here with the weight's bounds and their
+#: checks, for the same reason as the switch).
+DEFAULT_LINE_MIN_LENGTH = 0.15
+#: Default weight of the bending term (on the scale of the face weights, see
+#: :mod:`retarget.lines`). On the 60 generated scenes of bench/lines.py, with
+#: :data:`retarget.lines.OBJECT_BOOST` and the extension along edges, 1024 and 4096 left
+#: 22 of 144 lines more than 1 px off straight (11 scenes' objects worse by over 0.01
+#: either way), but 1024 once squashed an object by 0.35 in proportion against 0.08 at
+#: most with 4096, 8192 left 24. (Without the boost and the extension 64, 128, 256 and
+#: 1024 had left 43, 36, 31 and 30 lines.)
+DEFAULT_LINE_WEIGHT = 4096.0
+#: Largest weight of the bending term. Lines stop straightening long before (camera at
+#: 3:4: 0.44 px at 1e4, 1e5 and 1e6 alike), and from about 1e8 the term swamps the
+#: energy in double precision: the solve reports the system as singular.
+MAX_LINE_WEIGHT = 1e4
 #: ``upright`` of :func:`retarget.retarget` by default: the weight of the turning term
 #: (:func:`retarget.pipeline.upright_term`) over each face's weight above the floor.
 #: Against 0 (the conformal energy alone), on the generated scenes of ``bench/lines.py``
@@ -113,6 +130,41 @@ def check_lines_mode(lines: str) -> str:
     if not isinstance(lines, str) or lines not in LINE_MODES:
         raise ValueError(f"lines must be one of {LINE_MODES}, got {lines!r}")
     return lines
+
+
+def check_line_min_length(min_length: float) -> float:
+    """Validate ``line_min_length`` of :func:`retarget.retarget` (a fraction of the
+    longer side in ``(0, 1]``); returns it as a float.
+
+    Raises
+    ------
+    ValueError
+        Naming ``line_min_length``.
+    """
+    if isinstance(min_length, bool | np.bool_) or not isinstance(
+            min_length, numbers.Real) or not (
+            math.isfinite(min_length) and 0 < min_length <= 1):
+        raise ValueError(
+            f"line_min_length must be a fraction of the longer side in (0, 1], got "
+            f"{min_length!r}")
+    return float(min_length)
+
+
+def check_line_weight(weight: float) -> float:
+    """Validate ``line_weight`` of :func:`retarget.retarget` (finite, in
+    ``[0, MAX_LINE_WEIGHT]``); returns it as a float.
+
+    Raises
+    ------
+    ValueError
+        Naming ``line_weight``.
+    """
+    if isinstance(weight, bool | np.bool_) or not isinstance(weight, numbers.Real) or not (
+            math.isfinite(weight) and 0 <= weight <= MAX_LINE_WEIGHT):
+        raise ValueError(
+            f"line_weight must be a finite number in [0, {MAX_LINE_WEIGHT:g}], got "
+            f"{weight!r}")
+    return float(weight)
 
 
 def check_upright(upright: float) -> float:

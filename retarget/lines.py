@@ -74,7 +74,16 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 from numpy.typing import ArrayLike, NDArray
 
-from retarget._validate import LINE_MODES, check_lines_mode, is_integer
+from retarget._validate import (
+    DEFAULT_LINE_MIN_LENGTH,
+    DEFAULT_LINE_WEIGHT,
+    LINE_MODES,
+    MAX_LINE_WEIGHT,
+    check_line_min_length,
+    check_line_weight,
+    check_lines_mode,
+    is_integer,
+)
 from retarget.constraints import point_constraints
 from retarget.coordinates import FAMILIES
 from retarget.mesh import Mesh
@@ -96,19 +105,12 @@ __all__ = [
     "term_samples_per_edge",
 ]
 
-#: Default shortest segment kept, as a fraction of the image's longer side.
-DEFAULT_MIN_LENGTH = 0.15
-#: Default weight of the bending term (on the scale of the face weights, see the module).
-#: On the 60 generated scenes of bench/lines.py, with :data:`OBJECT_BOOST` and the
-#: extension along edges, 1024 and 4096 left 22 of 144 lines more than 1 px off straight
-#: (11 scenes' objects worse by over 0.01 either way), but 1024 once squashed an object
-#: by 0.35 in proportion against 0.08 at most with 4096, 8192 left 24. (Without the boost
-#: and the extension 64, 128, 256 and 1024 had left 43, 36, 31 and 30 lines.)
-DEFAULT_WEIGHT = 4096.0
-#: Largest weight of the bending term. Lines stop straightening long before (camera at
-#: 3:4: 0.44 px at 1e4, 1e5 and 1e6 alike), and from about 1e8 the term swamps the
-#: energy in double precision: the solve reports the system as singular.
-MAX_WEIGHT = 1e4
+#: Default shortest segment kept, as a fraction of the image's longer side, the default
+#: weight of the bending term and its largest (their reasons and checks are in
+#: :mod:`retarget._validate`, which the command line reads without importing scipy).
+DEFAULT_MIN_LENGTH = DEFAULT_LINE_MIN_LENGTH
+DEFAULT_WEIGHT = DEFAULT_LINE_WEIGHT
+MAX_WEIGHT = MAX_LINE_WEIGHT
 #: Shortest piece the fast line detector reports, working pixels.
 PIECE_LENGTH = 6
 #: Largest distance of an edge point from its fitted piece, working pixels.
@@ -212,17 +214,8 @@ def check_lines(lines: str, min_length: float, weight: float) -> str:
         Naming ``lines``, ``line_min_length`` or ``line_weight``.
     """
     check_lines_mode(lines)
-    if isinstance(min_length, bool) or not isinstance(
-            min_length, int | float | np.integer | np.floating) or not (
-            math.isfinite(min_length) and 0 < min_length <= 1):
-        raise ValueError(
-            f"line_min_length must be a fraction of the longer side in (0, 1], got "
-            f"{min_length!r}")
-    if isinstance(weight, bool) or not isinstance(
-            weight, int | float | np.integer | np.floating) or not (
-            math.isfinite(weight) and 0 <= weight <= MAX_WEIGHT):
-        raise ValueError(
-            f"line_weight must be a finite number in [0, {MAX_WEIGHT:g}], got {weight!r}")
+    check_line_min_length(min_length)
+    check_line_weight(weight)
     return lines
 
 

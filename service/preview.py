@@ -36,7 +36,7 @@ from retarget.imageio import decode_image, encode_image, media_type
 from retarget.interactive import Retargeter
 
 from .errors import ApiError
-from .jobs import JobResult, _decode_map, _points
+from .jobs import JobResult, _decode_map, _points, _segment_rows
 
 __all__ = ["ImageNotHeld", "PreviewCache", "PreviewJob", "UploadStore", "cache", "parse_points",
            "run_preview"]
@@ -193,8 +193,10 @@ def run_preview(job: PreviewJob) -> JobResult:
     ``resent`` (the image came from the server's copy), ``width``/``height`` (the full
     output size: the handles' and the mesh's coordinates), ``preview_width``/
     ``preview_height`` and ``image_base64`` of the rendered preview, ``handles`` (where
-    each handle's source point landed, output pixels), ``mesh`` (faces, vertices in input
-    pixels, deformed in output pixels), ``cache_entries``, ``cache_bytes`` and
+    each handle's source point landed, output pixels), ``lines`` (with ``lines="auto"``,
+    each segment kept straight as ``[x0, y0, x1, y1, bending]``: endpoints in input
+    pixels, the bending in output pixels of the full size), ``mesh`` (faces, vertices in
+    input pixels, deformed in output pixels), ``cache_entries``, ``cache_bytes`` and
     ``timings`` (milliseconds).
     """
     started = time.monotonic()
@@ -254,6 +256,7 @@ def run_preview(job: PreviewJob) -> JobResult:
         "folded_faces": int(result.diagnostics["folded_faces"]),
         "draft": bool(result.diagnostics["draft"]),
         "stiffening_rounds": int(result.diagnostics["stiffening_rounds"]),
+        "lines": _segment_rows(result.lines, result.line_bending, -half),
         "mesh": {
             "faces": editor.mesh.faces.tolist(),
             "vertices": _points(editor.mesh.vertices - half),

@@ -66,6 +66,14 @@ LINES_DESCRIPTION = (
     "Keep long straight lines straight: auto (detected lines get a bending penalty in the "
     "energy) or none."
 )
+LINE_MIN_LENGTH_DESCRIPTION = (
+    "With lines=auto, the shortest line kept straight, as a fraction of the image's longer "
+    "side, in (0, 1]."
+)
+LINE_WEIGHT_DESCRIPTION = (
+    "With lines=auto, the weight of the bending penalty: more keeps lines straighter and "
+    "gives objects less room; 0 detects and reports the lines but keeps none."
+)
 UPRIGHT_DESCRIPTION = (
     "Weight of the turning term: important content keeps its orientation as well as its "
     "shape (a rocket does not lean); 0 for the paper's conformal energy alone."

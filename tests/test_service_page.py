@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 
 from retarget.imageio import encode_image
+from retarget.lines import DEFAULT_MIN_LENGTH, DEFAULT_WEIGHT
+from retarget.pipeline import DEFAULT_UPRIGHT
 
 if TYPE_CHECKING:
     from conftest import LiveServer
@@ -146,8 +148,8 @@ RECORD_FORMS = (
 
 def _retarget_with(browser: Any, live_server: LiveServer, upload: Path,
                    choices: dict[str, str]) -> tuple[str, dict[str, str]]:
-    """Retarget ``upload`` on the page with the given selects; the output size shown and
-    the text fields the page sent to ``/retarget``."""
+    """Retarget ``upload`` on the page with the given selects (or inputs, filled); the
+    output size shown and the text fields the page sent to ``/retarget``."""
     page = browser.new_page()
     page.add_init_script(RECORD_FORMS)
     try:
@@ -156,7 +158,10 @@ def _retarget_with(browser: Any, live_server: LiveServer, upload: Path,
         page.wait_for_function("document.getElementById('input').naturalWidth === 512")
         for select, value in choices.items():
             assert page.get_attribute(f"label:has({select})", "hidden") is None
-            page.select_option(select, value)
+            if page.eval_on_selector(select, "element => element.tagName") == "SELECT":
+                page.select_option(select, value)
+            else:
+                page.fill(select, value)
         page.click("#go")
         page.wait_for_function(
             "() => { const img = document.getElementById('output');"
@@ -190,3 +195,21 @@ def test_page_sends_the_lines_choice(browser: Any, live_server: LiveServer,
                                  {"#aspect": "9:16", "#lines": "auto", "#upright": "0"})
     assert shown == "288 \u00d7 512"
     assert sent["lines"] == "auto" and sent["upright"] == "0"
+
+
+def test_page_sends_the_line_parameters(browser: Any, live_server: LiveServer,
+                                        astronaut: np.ndarray, tmp_path: Path) -> None:
+    """The line cue's inputs reach the service, and left alone they send the library's
+    defaults (and the upright select its default), so the page answers as a call that
+    names none."""
+    upload = tmp_path / "astronaut.png"
+    upload.write_bytes(encode_image(astronaut, "png"))
+    _, untouched = _retarget_with(browser, live_server, upload, {"#aspect": "1:1"})
+    assert float(untouched["line_min_length"]) == DEFAULT_MIN_LENGTH
+    assert float(untouched["line_weight"]) == DEFAULT_WEIGHT
+    assert float(untouched["upright"]) == DEFAULT_UPRIGHT
+    shown, sent = _retarget_with(browser, live_server, upload, {
+        "#aspect": "1:1", "#lines": "auto", "#line-min-length": "0.3",
+        "#line-weight": "1024"})
+    assert shown == "512 \u00d7 512"
+    assert (sent["line_min_length"], sent["line_weight"]) == ("0.3", "1024")

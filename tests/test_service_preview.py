@@ -114,6 +114,44 @@ def test_draft_frames_skip_the_rounds_and_the_release_replays_them(client, png, 
     assert preview(client, digest, points, draft="maybe", **narrow).status_code == 422
 
 
+def test_preview_keeps_lines_and_upright_as_the_library(client):
+    """The line cue and the turning term reach the prepared problem: an exact preview with
+    ``lines="auto"`` (and a weight, a shortest length, ``upright``) is the library's call
+    with the same options, its kept segments reported; other values are another
+    preparation; bad ones are 422 problems naming the field."""
+    from test_pipeline_lines import lines_scene
+
+    scene = lines_scene()
+    encoded = encode_image(scene, "png")
+    digest = hashlib.sha256(encoded).hexdigest()
+    points = [[[160, 125], [120, 120]]]
+    size = {"width": "240", "height": "240"}
+    options = {"lines": "auto", "line_min_length": "0.5", "line_weight": "2048",
+               "upright": "1"}
+    answer = preview(client, digest, points, encoded, **size, **options)
+    assert answer.status_code == 200, answer.text
+    body = answer.json()
+    fresh = retarget(scene, size=(240, 240), points=points, crop="none", lines="auto",
+                     line_min_length=0.5, line_weight=2048.0, upright=1.0)
+    served = np.array(body["mesh"]["deformed"])
+    np.testing.assert_allclose(served[:, 0] + 1j * served[:, 1], fresh.deformed - 0.5 - 0.5j,
+                               atol=1e-4)
+    segments = np.array(body["lines"])
+    assert segments.shape == (fresh.lines.shape[0], 5) and segments.shape[0] >= 3
+    np.testing.assert_allclose(segments[:, 0] + 1j * segments[:, 1],
+                               fresh.lines[:, 0] - 0.5 - 0.5j, atol=1e-9)
+    np.testing.assert_allclose(segments[:, 4], fresh.line_bending, atol=1e-9)
+    plain = preview(client, digest, points, encoded, **size).json()
+    assert plain["cache"] == "prepared" and plain["lines"] == []
+    assert np.abs(np.array(plain["mesh"]["deformed"]) - served).max() > 0.5
+    for field, bad in (("lines", "always"), ("line_weight", "-1"),
+                       ("line_min_length", "0"), ("upright", "nan")):
+        refused = preview(client, digest, points, **size, **{**options, field: bad})
+        assert refused.status_code == 422, (field, refused.text)
+        assert refused.headers["content-type"].startswith(PROBLEM_JSON)
+        assert field in refused.json()["detail"]
+
+
 def test_preview_without_digest_hashes_the_upload_and_checks_a_given_one(client, png):
     answer = client.post("/retarget/preview", data={**SIZE, "preview": "32"},
                          files={"image": ("photo.png", png)})

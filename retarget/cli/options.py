@@ -11,10 +11,21 @@ import argparse
 import json
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from retarget._validate import DEFAULT_UPRIGHT, MAX_UPRIGHT, check_lines_mode, check_upright
+from retarget._validate import (
+    DEFAULT_LINE_MIN_LENGTH,
+    DEFAULT_LINE_WEIGHT,
+    DEFAULT_UPRIGHT,
+    MAX_LINE_WEIGHT,
+    MAX_UPRIGHT,
+    check_line_min_length,
+    check_line_weight,
+    check_lines_mode,
+    check_upright,
+)
 from retarget.coordinates import FAMILIES
 from retarget.crop import check_crop
 from retarget.imageio import FORMATS
@@ -82,6 +93,8 @@ class RetargetOptions:
     importance: str = "auto"
     crop: str = "auto"
     lines: str = "none"
+    line_min_length: float = DEFAULT_LINE_MIN_LENGTH
+    line_weight: float = DEFAULT_LINE_WEIGHT
     upright: float = DEFAULT_UPRIGHT
     protect: str | None = None
     format: str | None = None
@@ -97,7 +110,8 @@ class RetargetOptions:
         return cls(
             aspect=args.aspect, size=args.size, mesh=args.mesh, coordinates=args.coordinates,
             cell=args.cell, boundary=args.boundary, importance=args.importance,
-            crop=args.crop, lines=args.lines, upright=args.upright, protect=args.protect,
+            crop=args.crop, lines=args.lines, line_min_length=args.line_min_length,
+            line_weight=args.line_weight, upright=args.upright, protect=args.protect,
             format=args.format, quality=args.quality, points=tuple(args.point or ()),
             relative_points=getattr(args, "relative_points", False),
         )
@@ -119,6 +133,8 @@ class RetargetOptions:
             "coordinates": self.coordinates, "cell": self.cell, "boundary": self.boundary,
             "importance": parse_importance_method(self.importance),
             "crop": check_crop(self.crop), "lines": check_lines_mode(self.lines),
+            "line_min_length": check_line_min_length(self.line_min_length),
+            "line_weight": check_line_weight(self.line_weight),
             "upright": check_upright(self.upright),
         }
         if self.points:
@@ -160,6 +176,8 @@ class RetargetOptions:
             fields["aspect"] = str(self.aspect)
         fields.update(mesh=self.mesh, coordinates=self.coordinates, boundary=self.boundary,
                       importance=self.importance, crop=self.crop, lines=self.lines,
+                      line_min_length=repr(float(self.line_min_length)),
+                      line_weight=repr(float(self.line_weight)),
                       upright=repr(float(self.upright)), format=fmt)
         if self.cell is not None:
             fields["cell"] = repr(float(self.cell))
@@ -229,16 +247,31 @@ def _crop(text: str) -> str:
     return text.strip().lower()
 
 
-def _upright(text: str) -> float:
+def _number(text: str) -> float:
+    """``text`` as a float, NaN for what is not a number (the checks then refuse it)."""
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        value = math.nan
-    try:
-        return check_upright(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"upright must be a number in [0, {MAX_UPRIGHT:g}], got {text!r}") from None
+        return math.nan
+
+
+def _checked_number(check: Callable[[float], float], wanted: str) -> Callable[[str], float]:
+    """An argument type: the number ``check`` accepts, else a usage error saying it must
+    be ``wanted``."""
+    def parse(text: str) -> float:
+        try:
+            return check(_number(text))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{wanted}, got {text!r}") from None
+
+    return parse
+
+
+_upright = _checked_number(check_upright, f"upright must be a number in [0, {MAX_UPRIGHT:g}]")
+_line_min_length = _checked_number(
+    check_line_min_length, "line_min_length must be a fraction of the longer side in (0, 1]")
+_line_weight = _checked_number(
+    check_line_weight, f"line_weight must be a finite number in [0, {MAX_LINE_WEIGHT:g}]")
 
 
 def _lines(text: str) -> str:
@@ -246,6 +279,8 @@ def _lines(text: str) -> str:
         return check_lines_mode(text.strip().lower())
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
+
+
 _NUMBER = r"\s*([-+0-9.eE]+|nan|inf)\s*"
 _TARGET = r"\s*([-+0-9.eE]+|nan|inf|_)\s*"
 
@@ -327,6 +362,18 @@ def add_retarget_arguments(parser: argparse.ArgumentParser, *,
         "--lines", type=_lines, default="none", metavar="LINES",
         help="keep long straight lines straight: auto (detected lines get a bending "
         "penalty) or none (default: %(default)s)",
+    )
+    method.add_argument(
+        "--line-min-length", type=_line_min_length, default=DEFAULT_LINE_MIN_LENGTH,
+        metavar="FRACTION",
+        help="with --lines auto, the shortest line kept straight, as a fraction of the "
+        "longer side, in (0, 1] (default: %(default)s)",
+    )
+    method.add_argument(
+        "--line-weight", type=_line_weight, default=DEFAULT_LINE_WEIGHT, metavar="WEIGHT",
+        help="with --lines auto, the weight of the bending penalty: more keeps lines "
+        "straighter and gives objects less room; 0 detects and reports the lines but "
+        f"keeps none (0 to {MAX_LINE_WEIGHT:g}, default: %(default)g)",
     )
     method.add_argument(
         "--upright", type=_upright, default=DEFAULT_UPRIGHT, metavar="WEIGHT",

@@ -8,14 +8,19 @@ from typing import Annotated
 from fastapi import Depends, File, Form, Request, UploadFile
 
 from retarget.importance import parse_importance_method
-from retarget.pipeline import MAX_SIDE, parse_aspect
+from retarget.lines import MAX_WEIGHT
+from retarget.pipeline import MAX_SIDE, MAX_UPRIGHT, parse_aspect
 
 from ..jobs import JobResult
 from ..metrics import Metrics
 from ..schemas import (
     IMPORTANCE_DESCRIPTION,
+    LINE_MIN_LENGTH_DESCRIPTION,
+    LINE_WEIGHT_DESCRIPTION,
+    LINES_DESCRIPTION,
     POINTS_DESCRIPTION,
     POINTS_EXAMPLE,
+    UPRIGHT_DESCRIPTION,
     Boundary,
     Coordinates,
     ImportanceMode,
@@ -24,11 +29,30 @@ from ..schemas import (
 from ..settings import Settings
 from ..workers import WorkerPool
 
-__all__ = ["BoundaryForm", "CellForm", "CoordinatesForm", "ImportanceForm",
-           "ImportanceMapUpload", "ImportanceModeForm", "MeshForm", "PointsForm",
-           "ProtectMaskUpload", "ServiceState", "StateDep", "importance_option",
-           "read_upload", "record", "result_headers", "service_state", "target_option",
-           "wants_json"]
+__all__ = [
+    "BoundaryForm",
+    "CellForm",
+    "CoordinatesForm",
+    "ImportanceForm",
+    "ImportanceMapUpload",
+    "ImportanceModeForm",
+    "LineMinLengthForm",
+    "LineWeightForm",
+    "LinesForm",
+    "MeshForm",
+    "PointsForm",
+    "ProtectMaskUpload",
+    "ServiceState",
+    "StateDep",
+    "UprightForm",
+    "importance_option",
+    "read_upload",
+    "record",
+    "result_headers",
+    "service_state",
+    "target_option",
+    "wants_json",
+]
 
 # The form fields several routes take, declared once (defaults stay in each route).
 MeshForm = Annotated[MeshKind, Form(description="Kind of cells.")]
@@ -45,6 +69,14 @@ ProtectMaskUpload = Annotated[UploadFile | None, File(
     description="Mask image; non-zero pixels are protected.")]
 PointsForm = Annotated[str | None, Form(max_length=10_000, description=POINTS_DESCRIPTION,
                                         examples=[POINTS_EXAMPLE])]
+# Checked by the library (retarget.lines.check_lines_mode) for its message, not an enum.
+LinesForm = Annotated[str, Form(max_length=16, description=LINES_DESCRIPTION)]
+LineMinLengthForm = Annotated[float, Form(gt=0, le=1, allow_inf_nan=False,
+                                          description=LINE_MIN_LENGTH_DESCRIPTION)]
+LineWeightForm = Annotated[float, Form(ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
+                                       description=LINE_WEIGHT_DESCRIPTION)]
+UprightForm = Annotated[float, Form(ge=0, le=MAX_UPRIGHT, allow_inf_nan=False,
+                                    description=UPRIGHT_DESCRIPTION)]
 
 #: Order of the stages in the timing headers.
 STAGE_ORDER = ("queue", "decode", "importance", "mesh", "solve", "render", "pipeline",

@@ -10,7 +10,8 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.responses import Response
 
-from retarget.pipeline import MAX_SIDE
+from retarget.lines import DEFAULT_MIN_LENGTH, DEFAULT_WEIGHT, check_lines_mode
+from retarget.pipeline import DEFAULT_UPRIGHT, MAX_SIDE
 
 from ..preview import (
     DIGEST_LENGTH,
@@ -33,10 +34,14 @@ from .common import (
     ImportanceForm,
     ImportanceMapUpload,
     ImportanceModeForm,
+    LineMinLengthForm,
+    LinesForm,
+    LineWeightForm,
     MeshForm,
     PointsForm,
     ProtectMaskUpload,
     StateDep,
+    UprightForm,
     importance_option,
     read_upload,
     record,
@@ -113,6 +118,10 @@ async def preview_image(
         ImportanceMode.add),
     importance_map: ImportanceMapUpload = None,
     protect_mask: ProtectMaskUpload = None,
+    lines: LinesForm = "none",
+    line_min_length: LineMinLengthForm = DEFAULT_MIN_LENGTH,
+    line_weight: LineWeightForm = DEFAULT_WEIGHT,
+    upright: UprightForm = DEFAULT_UPRIGHT,
     format: Annotated[Literal["jpeg", "png", "webp"], Form(
         description="Format of the preview image.")] = "jpeg",
     quality: Annotated[int, Form(ge=1, le=100, description="JPEG / WebP quality.")] = 80,
@@ -132,6 +141,8 @@ async def preview_image(
     prepare: dict[str, object] = {
         "mesh": mesh.value, "coordinates": coordinates.value, "boundary": boundary.value,
         "importance": importance_option(importance), "importance_mode": importance_mode.value,
+        "lines": check_lines_mode(lines), "line_min_length": line_min_length,
+        "line_weight": line_weight, "upright": upright,
     }
     if cell is not None:
         prepare["cell"] = cell

@@ -8,8 +8,8 @@ from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.responses import Response
 
 from retarget.crop import check_crop
-from retarget.lines import check_lines_mode
-from retarget.pipeline import DEFAULT_UPRIGHT, MAX_SIDE, MAX_UPRIGHT
+from retarget.lines import DEFAULT_MIN_LENGTH, DEFAULT_WEIGHT, check_lines_mode
+from retarget.pipeline import DEFAULT_UPRIGHT, MAX_SIDE
 
 from ..jobs import RetargetJob, run_retarget
 from ..preview import parse_points
@@ -18,8 +18,6 @@ from ..schemas import (
     DEFAULT_COORDINATES,
     DEFAULT_MESH,
     IMAGE_MEDIA_TYPES,
-    LINES_DESCRIPTION,
-    UPRIGHT_DESCRIPTION,
     Boundary,
     ImportanceMode,
     OutputFormat,
@@ -34,10 +32,14 @@ from .common import (
     ImportanceForm,
     ImportanceMapUpload,
     ImportanceModeForm,
+    LineMinLengthForm,
+    LinesForm,
+    LineWeightForm,
     MeshForm,
     PointsForm,
     ProtectMaskUpload,
     StateDep,
+    UprightForm,
     importance_option,
     read_upload,
     record,
@@ -104,9 +106,10 @@ async def retarget_image(
     boundary: BoundaryForm = Boundary.sliding,
     importance: ImportanceForm = "auto",
     crop: Annotated[str, Form(max_length=16, description=CROP_DESCRIPTION)] = "auto",
-    lines: Annotated[str, Form(max_length=16, description=LINES_DESCRIPTION)] = "none",
-    upright: Annotated[float, Form(ge=0, le=MAX_UPRIGHT, allow_inf_nan=False,
-                                   description=UPRIGHT_DESCRIPTION)] = DEFAULT_UPRIGHT,
+    lines: LinesForm = "none",
+    line_min_length: LineMinLengthForm = DEFAULT_MIN_LENGTH,
+    line_weight: LineWeightForm = DEFAULT_WEIGHT,
+    upright: UprightForm = DEFAULT_UPRIGHT,
     points: PointsForm = None,
     importance_mode: ImportanceModeForm = (
         ImportanceMode.add),
@@ -123,7 +126,8 @@ async def retarget_image(
         "mesh": mesh.value, "coordinates": coordinates.value, "boundary": boundary.value,
         "importance": importance_option(importance), "importance_mode": importance_mode.value,
         "crop": check_crop(crop),  # the library's message (422), before a worker is taken
-        "lines": check_lines_mode(lines), "upright": upright,
+        "lines": check_lines_mode(lines), "line_min_length": line_min_length,
+        "line_weight": line_weight, "upright": upright,
     }
     if cell is not None:
         options["cell"] = cell

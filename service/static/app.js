@@ -70,7 +70,9 @@ $("form").addEventListener("submit", async (event) => {
         headers: { Accept: "image/*" },
         body: formFor(file, {
           aspect: aspectValue(), mesh: $("mesh").value, importance,
-          crop: $("crop").value, lines: $("lines").value, upright: $("upright").value,
+          crop: $("crop").value, lines: $("lines").value,
+          line_min_length: $("line-min-length").value, line_weight: $("line-weight").value,
+          upright: $("upright").value,
           format: $("format").value,
         }),
       }),

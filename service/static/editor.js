@@ -122,6 +122,17 @@
     return blobs;
   }
 
+  // The page's method choices, the same for every preview and the full-size render, so
+  // that the download is the last exact preview at full size.
+  function appendMethod(body) {
+    body.append("mesh", $("mesh").value);
+    body.append("importance", $("importance").value);
+    body.append("lines", $("lines").value);
+    body.append("line_min_length", $("line-min-length").value);
+    body.append("line_weight", $("line-weight").value);
+    body.append("upright", $("upright").value);
+  }
+
   function pointsJSON() {
     return JSON.stringify(state.handles.map((h) => [h.src, h.dst]));
   }
@@ -137,8 +148,7 @@
     // While a handle is dragged, frames skip the fold-over rounds; the release sends
     // the last position again, solved exactly.
     body.append("draft", state.dragging >= 0 ? "true" : "false");
-    body.append("mesh", $("mesh").value);
-    body.append("importance", $("importance").value);
+    appendMethod(body);
     const masks = await maskBlobs();
     if (masks.protect) body.append("protect_mask", masks.protect, "protect.png");
     if (masks.importance) {
@@ -418,8 +428,7 @@
     body.append("width", String(state.outWidth));
     body.append("height", String(state.outHeight));
     body.append("points", pointsJSON());
-    body.append("mesh", $("mesh").value);
-    body.append("importance", $("importance").value);
+    appendMethod(body);
     body.append("crop", "none");
     body.append("format", "png");
     const masks = await maskBlobs();
