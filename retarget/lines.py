@@ -100,6 +100,7 @@ __all__ = [
     "line_bending",
     "line_energy_matrix",
     "line_operator",
+    "line_table",
     "merge_collinear",
     "outside_objects",
     "term_samples_per_edge",
@@ -891,6 +892,32 @@ def line_bending(
     unit = chord / np.maximum(np.abs(chord), 1e-12)
     across = np.abs(((images - first[owner]) * np.conj(unit[owner])).imag)
     return np.maximum.reduceat(across, start[:-1])
+
+
+def line_table(segments: ArrayLike, bending: ArrayLike, offset: complex = 0j
+               ) -> list[list[float]]:
+    """The kept segments as plain rows ``[x0, y0, x1, y1, bending]`` (JSON's form: the
+    service's answers and the command line's report).
+
+    Parameters
+    ----------
+    segments : (N, 2) complex array
+        Endpoints (``RetargetResult.lines``: area coordinates of the input).
+    bending : (N,) float array
+        Each one's largest deviation (``RetargetResult.line_bending``, output pixels).
+    offset : complex
+        Added to every endpoint: ``-0.5 - 0.5j`` gives pixel coordinates.
+
+    Returns
+    -------
+    rows : list of N lists of 5 floats
+    """
+    seg = _segments(segments) + offset
+    bend = np.asarray(bending, dtype=np.float64).reshape(-1)
+    if bend.shape != (seg.shape[0],):
+        raise ValueError(f"bending must have shape ({seg.shape[0]},), got {bend.shape}")
+    return np.column_stack([seg[:, 0].real, seg[:, 0].imag, seg[:, 1].real, seg[:, 1].imag,
+                            bend]).tolist()
 
 
 # ------------------------------------------------------------------------------ helpers

@@ -27,6 +27,7 @@ import numpy as np
 
 from retarget.imageio import decode_image, encode_image, media_type
 from retarget.importance import importance_map as compute_importance_map
+from retarget.lines import line_table
 from retarget.pipeline import retarget
 
 __all__ = [
@@ -218,7 +219,7 @@ def run_retarget(job: RetargetJob) -> JobResult:
                         if isinstance(value, int | float | str)},
         "crop_window": [float(v) for v in result.crop_window],
         "importance_lost": float(result.importance_lost),
-        "lines": _segment_rows(result.lines, result.line_bending),
+        "lines": line_table(result.lines, result.line_bending),
         "mesh": {
             "kind": result.mesh.kind,
             "edge": float(result.mesh.edge),
@@ -276,14 +277,6 @@ def _decode_map(data: bytes | None, name: str, job: RetargetJob | ImportanceJob
     if pixels.dtype == np.uint16:
         return (pixels.astype(np.float32) / 65535.0).astype(np.float32)
     return pixels
-
-
-def _segment_rows(segments: np.ndarray, bending: np.ndarray, offset: complex = 0j
-                  ) -> list[list[float]]:
-    """``[x0, y0, x1, y1, bending]`` per segment (``(N, 2)`` complex endpoints moved by
-    ``offset``; bending in output pixels)."""
-    return [[float(p.real), float(p.imag), float(q.real), float(q.imag), float(bend)]
-            for (p, q), bend in zip(np.asarray(segments) + offset, bending, strict=True)]
 
 
 def _points(values: np.ndarray) -> list[list[float]]:

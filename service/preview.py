@@ -34,9 +34,10 @@ import numpy as np
 from retarget.constraints import point_constraints
 from retarget.imageio import decode_image, encode_image, media_type
 from retarget.interactive import Retargeter
+from retarget.lines import line_table
 
 from .errors import ApiError
-from .jobs import JobResult, _decode_map, _points, _segment_rows
+from .jobs import JobResult, _decode_map, _points
 
 __all__ = ["ImageNotHeld", "PreviewCache", "PreviewJob", "UploadStore", "cache", "parse_points",
            "run_preview"]
@@ -256,7 +257,7 @@ def run_preview(job: PreviewJob) -> JobResult:
         "folded_faces": int(result.diagnostics["folded_faces"]),
         "draft": bool(result.diagnostics["draft"]),
         "stiffening_rounds": int(result.diagnostics["stiffening_rounds"]),
-        "lines": _segment_rows(result.lines, result.line_bending, -half),
+        "lines": line_table(result.lines, result.line_bending, -half),
         "mesh": {
             "faces": editor.mesh.faces.tolist(),
             "vertices": _points(editor.mesh.vertices - half),

@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 from skimage import data
 
+from retarget import retarget
 from retarget.cli import main
 from retarget.cli.client import ServiceClient, ServiceError
 from retarget.imageio import decode_image, encode_image, read_image, write_image
@@ -296,3 +297,32 @@ def test_client_rejects_bad_urls():
             ServiceClient(url)
     assert ServiceClient("http://h:1/retarget").endpoint == "http://h:1/retarget"
     assert ServiceClient("http://h:1/").endpoint == "http://h:1/retarget"
+
+
+def test_report_lists_the_kept_lines_locally_and_through_the_service(
+        tmp_path: Path, service: str) -> None:
+    """With ``--lines auto`` each report line carries the kept segments and their bending,
+    the same computed here as through the service (the service's JSON ``lines``); without
+    it the report is as before."""
+    from test_pipeline_lines import lines_scene
+
+    source = tmp_path / "scene.png"
+    write_image(source, lines_scene())
+    reports = {}
+    for label, extra in (("local", []), ("server", ["--server", service]),
+                         ("plain", ["--lines", "none"])):
+        report = tmp_path / f"{label}.jsonl"
+        options = ["--lines", "auto"] if label != "plain" else []
+        assert main(["batch", str(source), "--out-dir", str(tmp_path / label), "--aspect",
+                     "1:1", "--crop", "none", "--jobs", "1", "--quiet", "--report",
+                     str(report), *options, *extra]) == 0
+        reports[label] = read_report(report)[0]
+    assert "lines" not in reports["plain"]
+    local, served = np.array(reports["local"]["lines"]), np.array(reports["server"]["lines"])
+    assert local.shape[1] == 5 and local.shape[0] >= 3
+    np.testing.assert_allclose(served, local, atol=1e-9)
+    # The library's own answer: its segments (input area coordinates) and bending.
+    expected = retarget(lines_scene(), aspect="1:1", crop="none", lines="auto")
+    np.testing.assert_allclose(local[:, :4:2] + 1j * local[:, 1:4:2], expected.lines,
+                               atol=1e-9)
+    np.testing.assert_allclose(local[:, 4], expected.line_bending, atol=1e-9)

@@ -27,6 +27,7 @@ from retarget.lines import (
     line_bending,
     line_energy_matrix,
     line_operator,
+    line_table,
     merge_collinear,
     outside_objects,
     term_samples_per_edge,
@@ -651,3 +652,13 @@ def test_measured_across_any_directions_the_term_is_r_transpose_r_on_one_pattern
                                directions=0.6 * vector.real + 1.2j * vector.imag)
     assert np.abs((stretched - given).toarray()).max() <= 1e-12 * np.abs(
         stretched.toarray()).max()
+
+
+def test_line_table_rows_are_the_endpoints_and_bending():
+    segments = np.array([[1 + 2j, 3 + 4j], [5 + 6j, 7 + 8j]])
+    assert line_table(segments, [0.5, 1.5]) == [[1, 2, 3, 4, 0.5], [5, 6, 7, 8, 1.5]]
+    assert line_table(segments, np.array([0.5, 1.5]), -0.5 - 0.5j)[1] == [4.5, 5.5, 6.5,
+                                                                           7.5, 1.5]
+    assert line_table(np.zeros((0, 2), complex), []) == []
+    with pytest.raises(ValueError, match="bending"):
+        line_table(segments, [0.5])

@@ -205,3 +205,17 @@ def test_live_server_takes_the_lines_field(live_server: LiveServer) -> None:
         heavy = http.post(live_server.url + "/retarget", files=files,
                           data={"aspect": "1:1", "lines": "auto", "line_weight": "1e5"})
         assert heavy.status_code == 422 and "line_weight" in heavy.json()["detail"]
+
+
+def test_cli_verbose_tells_the_lines_found_and_the_most_bent(tmp_path: Path,
+                                                             capsys) -> None:
+    source, out = tmp_path / "in.png", tmp_path / "out.png"
+    write_image(source, lines_scene())
+    assert main([str(source), "-o", str(out), "--aspect", "1:1", "--crop", "none",
+                 "--lines", "auto", "-v"]) == 0
+    result = retarget(lines_scene(), aspect="1:1", crop="none", lines="auto")
+    err = capsys.readouterr().err
+    assert (f"{result.lines.shape[0]} straight lines found, the most bent by "
+            f"{result.line_bending.max():.2f} px in the output") in err
+    assert main([str(source), "-o", str(out), "--aspect", "1:1", "-v"]) == 0
+    assert "lines found" not in capsys.readouterr().err

@@ -55,6 +55,8 @@ class Reply:
     timings: dict[str, float] = field(default_factory=dict)  # seconds
     diagnostics: dict[str, Any] = field(default_factory=dict)
     mesh: dict[str, Any] | None = None
+    #: The kept segments, ``[x0, y0, x1, y1, bending]`` each (``lines="auto"``).
+    lines: list[list[float]] = field(default_factory=list)
     input_size: list[int] | None = None
     attempts: int = 1
     seconds: float = 0.0
@@ -208,7 +210,7 @@ def _reply(payload: bytes, attempts: int, seconds: float) -> Reply:
         image=image, width=width, height=height, format=str(answer.get("format", "")),
         energy=answer.get("energy"), timings=timings,
         diagnostics=dict(answer.get("diagnostics") or {}), mesh=answer.get("mesh"),
-        attempts=attempts, seconds=seconds,
+        lines=list(answer.get("lines") or []), attempts=attempts, seconds=seconds,
     )
 
 

@@ -201,6 +201,7 @@ def _local(task: Task, options: RetargetOptions, files: LocalFiles,
         return make_record(
             task.source, output, "ok", input_size=in_size, output_size=[cols, rows],
             timings=_rounded(timings), energy=result.energy, diagnostics=result.diagnostics,
+            **_kept_lines(options, result_lines(result)),
         )
 
 
@@ -251,7 +252,21 @@ def _remote(task: Task, options: RetargetOptions, files: LocalFiles, client: Any
             task.source, output, "ok", input_size=input_size,
             output_size=[reply.width, reply.height], timings=_rounded(timings),
             energy=reply.energy, diagnostics=reply.diagnostics, attempts=reply.attempts,
+            **_kept_lines(options, reply.lines),
         )
+
+
+def result_lines(result: Any) -> list[list[float]]:
+    """A result's kept segments as the service reports them: ``[x0, y0, x1, y1,
+    bending]``, endpoints in input area coordinates, bending in output pixels."""
+    from retarget.lines import line_table
+
+    return line_table(result.lines, result.line_bending)
+
+
+def _kept_lines(options: RetargetOptions, lines: list | None) -> dict[str, Any]:
+    """The report's ``lines`` with ``--lines auto`` (a report without them is unchanged)."""
+    return {"lines": list(lines or [])} if options.lines == "auto" else {}
 
 
 def _rounded(timings: dict[str, float]) -> dict[str, float]:

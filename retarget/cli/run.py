@@ -11,7 +11,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from retarget.cli.job import retarget_remote, run_local
+from retarget.cli.job import result_lines, retarget_remote, run_local
 from retarget.cli.options import (
     RetargetOptions,
     UsageError,
@@ -87,7 +87,7 @@ def run_one(args: argparse.Namespace) -> int:
         else:
             info = _local(args, options, data, fmt, output, sink)
     if args.verbose:
-        _describe(args.image, output, info, time.perf_counter() - started)
+        _describe(args.image, output, info, time.perf_counter() - started, options.lines)
     return 0
 
 
@@ -133,7 +133,7 @@ def _local(args: argparse.Namespace, options: RetargetOptions, data: bytes, fmt:
     rows, cols = result.image.shape[:2]
     return {"input_size": (decoded.width, decoded.height), "output_size": (cols, rows),
             "energy": result.energy, "timings": result.timings,
-            "diagnostics": result.diagnostics}
+            "diagnostics": result.diagnostics, "lines": result_lines(result)}
 
 
 def importance_image(importance: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -157,7 +157,7 @@ def _remote(args: argparse.Namespace, options: RetargetOptions, data: bytes, fmt
         _remote_mesh(args.show_mesh, reply)
     return {"input_size": probe_size(data), "output_size": (reply.width, reply.height),
             "energy": reply.energy, "timings": reply.timings,
-            "diagnostics": reply.diagnostics, "attempts": reply.attempts}
+            "diagnostics": reply.diagnostics, "attempts": reply.attempts, "lines": reply.lines}
 
 
 def _remote_mesh(path: str, reply: Any) -> None:
@@ -173,7 +173,8 @@ def _remote_mesh(path: str, reply: Any) -> None:
     write_image(path, draw_mesh(image, deformed - (0.5 + 0.5j), faces))
 
 
-def _describe(source: str, output: str, info: dict[str, Any], seconds: float) -> None:
+def _describe(source: str, output: str, info: dict[str, Any], seconds: float,
+              lines_option: str) -> None:
     size_in = info.get("input_size")
     size_out = info["output_size"]
     text_in = f"{size_in[0]}x{size_in[1]}" if size_in else "?"
@@ -183,6 +184,10 @@ def _describe(source: str, output: str, info: dict[str, Any], seconds: float) ->
     print(f"retarget: {source}: {text_in} -> {size_out[0]}x{size_out[1]} into {output}, "
           f"{energy_text}{seconds:.2f} s ({stages})", file=sys.stderr)
     diagnostics = info.get("diagnostics") or {}
+    if lines_option == "auto":
+        bends = [row[4] for row in info.get("lines") or []]
+        most = f", the most bent by {max(bends):.2f} px in the output" if bends else ""
+        print(f"retarget: {len(bends)} straight lines found{most}", file=sys.stderr)
     problems = {name: diagnostics.get(name) for name in
                 ("flipped_faces", "uncovered_pixels", "not_converged")}
     if any(problems.values()):
