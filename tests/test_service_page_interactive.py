@@ -222,3 +222,34 @@ def test_a_late_answer_is_dropped_not_shown_after_a_newer_one(
         assert after["last"]["handles"][0][0] == pytest.approx(start + 2, abs=1e-3)
     finally:
         page.close()
+
+
+def test_editor_sends_the_page_method_choices(browser: Any, live_server: LiveServer,  # noqa: F811
+                                               tmp_path: Path) -> None:
+    """The editor's previews carry the page's lines, line parameters and upright choice
+    (read back from the request sent), and the answer lists the segments kept."""
+    from test_pipeline_lines import lines_scene
+    from test_service_page import RECORD_FORMS
+
+    upload = tmp_path / "scene.png"
+    upload.write_bytes(encode_image(cv2.resize(lines_scene(), (640, 480)), "png"))
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.add_init_script(RECORD_FORMS)
+    try:
+        page.goto(live_server.url + "/", wait_until="load")
+        page.set_input_files("#file", str(upload))
+        page.select_option("#lines", "auto")
+        page.fill("#line-weight", "1024")
+        page.fill("#line-min-length", "0.3")
+        page.select_option("#upright", "0.5")
+        page.click("#edit-start")
+        answer = settle(page, timeout=90_000)["last"]
+        previews = [fields for url, fields in page.evaluate("window.__sent")
+                    if str(url).endswith("/retarget/preview")]
+        assert previews, "no preview was requested"
+        sent = previews[-1]
+        assert (sent["lines"], sent["line_weight"], sent["line_min_length"],
+                sent["upright"]) == ("auto", "1024", "0.3", "0.5")
+        assert len(answer["lines"]) >= 1 and all(len(row) == 5 for row in answer["lines"])
+    finally:
+        page.close()

@@ -124,13 +124,16 @@
 
   // The page's method choices, the same for every preview and the full-size render, so
   // that the download is the last exact preview at full size.
+  // (An input left empty is not sent: the service's default.)
   function appendMethod(body) {
-    body.append("mesh", $("mesh").value);
-    body.append("importance", $("importance").value);
-    body.append("lines", $("lines").value);
-    body.append("line_min_length", $("line-min-length").value);
-    body.append("line_weight", $("line-weight").value);
-    body.append("upright", $("upright").value);
+    const fields = {
+      mesh: "mesh", importance: "importance", lines: "lines",
+      line_min_length: "line-min-length", line_weight: "line-weight", upright: "upright",
+    };
+    for (const [name, id] of Object.entries(fields)) {
+      const value = $(id).value;
+      if (value !== "") body.append(name, value);
+    }
   }
 
   function pointsJSON() {
