@@ -251,5 +251,10 @@ def test_editor_sends_the_page_method_choices(browser: Any, live_server: LiveSer
         assert (sent["lines"], sent["line_weight"], sent["line_min_length"],
                 sent["upright"]) == ("auto", "1024", "0.3", "0.5")
         assert len(answer["lines"]) >= 1 and all(len(row) == 5 for row in answer["lines"])
+        # Changing a method while editing previews again with it.
+        page.select_option("#lines", "none")
+        page.wait_for_function("() => window.__editor.last.lines.length === 0",
+                               timeout=60_000)
+        assert page.evaluate("window.__sent")[-1][1]["lines"] == "none"
     finally:
         page.close()

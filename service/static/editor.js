@@ -332,6 +332,10 @@
   }
 
   $("edit-start").addEventListener("click", start);
+  // A method changed while editing: preview again with it (a new preparation).
+  for (const id of ["mesh", "importance", "lines", "line-min-length", "line-weight", "upright"]) {
+    $(id).addEventListener("change", schedule);
+  }
   const input = $("edit-input");
   input.addEventListener("pointerdown", (event) => {
     if (!state.file) return;
