@@ -27,6 +27,14 @@ SETTLED = ("() => { const s = window.__editor; return s.inFlight === 0 && !s.pen
            " && s.shownSeq === s.seq && s.last !== null; }")
 
 
+#: The RGBA of the input canvas at input pixel coordinates (x, y) (area coordinates: the
+#: pixel's centre is at + 0.5), as JavaScript.
+JS_PIXEL = ("(() => { const c = document.getElementById('edit-input');"
+            " const s = c.width / window.__editor.width;"
+            " return [...c.getContext('2d').getImageData(Math.floor(%r * s),"
+            " Math.floor(%r * s), 1, 1).data]; })()")
+
+
 def settle(page: Any, timeout: float = 60_000) -> dict:
     page.wait_for_function(SETTLED, timeout=timeout)
     return page.evaluate("() => { const s = window.__editor; return {last: s.last,"
@@ -251,10 +259,16 @@ def test_editor_sends_the_page_method_choices(browser: Any, live_server: LiveSer
         assert (sent["lines"], sent["line_weight"], sent["line_min_length"],
                 sent["upright"]) == ("auto", "1024", "0.3", "0.5")
         assert len(answer["lines"]) >= 1 and all(len(row) == 5 for row in answer["lines"])
+        # The kept lines are drawn on the input: the midpoint of the first is the lines'
+        # colour, and is no longer once the lines are switched off.
+        x0, y0, x1, y1 = answer["lines"][0][:4]
+        midpoint = JS_PIXEL % ((x0 + x1) / 2 + 0.5, (y0 + y1) / 2 + 0.5)
+        assert page.evaluate(midpoint)[:3] == [255, 214, 0]
         # Changing a method while editing previews again with it.
         page.select_option("#lines", "none")
         page.wait_for_function("() => window.__editor.last.lines.length === 0",
                                timeout=60_000)
         assert page.evaluate("window.__sent")[-1][1]["lines"] == "none"
+        assert page.evaluate(midpoint)[:3] != [255, 214, 0]
     finally:
         page.close()

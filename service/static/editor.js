@@ -10,6 +10,7 @@
   const PREVIEW_SIDE = 512;   // longer side of the preview render, pixels
   const MASK_SIDE = 256;      // longer side of the painted masks (the map's working size)
   const MAX_IN_FLIGHT = 2;    // one per worker of a two-core server
+  const LINE_COLOUR = "#ffd600";  // the kept straight lines, drawn on the input
   const GRAB_RADIUS = 14;     // CSS pixels around a handle's target that pick it up
 
   const state = {
@@ -197,6 +198,8 @@
         await (await fetch(`data:${reply.media_type};base64,${reply.image_base64}`)).blob());
       if (seq < state.shownSeq) return;
       drawOutput();
+      const kept = JSON.stringify(reply.lines || []);
+      if (kept !== state.drawnLines) { state.drawnLines = kept; drawInput(); }
       $("edit-size").textContent = `${reply.width} × ${reply.height}`;
       $("edit-timings").textContent = Object.entries(reply.timings)
         .map(([name, ms]) => `${name}=${ms.toFixed(1)}ms`).join(" ") + ` cache=${reply.cache}`;
@@ -231,6 +234,15 @@
     }
     context.globalAlpha = 1;
     const scale = canvas.width / state.width;
+    // The lines the last answer keeps straight (lines auto), in input pixels.
+    context.strokeStyle = LINE_COLOUR;
+    context.lineWidth = 2;
+    for (const [x0, y0, x1, y1] of (state.last && state.last.lines) || []) {
+      context.beginPath();
+      context.moveTo((x0 + 0.5) * scale, (y0 + 0.5) * scale);
+      context.lineTo((x1 + 0.5) * scale, (y1 + 0.5) * scale);
+      context.stroke();
+    }
     state.handles.forEach((h, k) => marker(context, (h.src[0] + 0.5) * scale,
                                            (h.src[1] + 0.5) * scale, k));
   }
