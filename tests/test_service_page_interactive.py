@@ -268,6 +268,7 @@ def test_editor_sends_the_page_method_choices(browser: Any, live_server: LiveSer
         page.select_option("#lines", "none")
         page.wait_for_function("() => window.__editor.last.lines.length === 0",
                                timeout=60_000)
+        settle(page)  # the answer drawn (state.last is set before its image is decoded)
         assert page.evaluate("window.__sent")[-1][1]["lines"] == "none"
         assert page.evaluate(midpoint)[:3] != [255, 214, 0]
     finally:
