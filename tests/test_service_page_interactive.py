@@ -235,7 +235,8 @@ def test_a_late_answer_is_dropped_not_shown_after_a_newer_one(
 def test_editor_sends_the_page_method_choices(browser: Any, live_server: LiveServer,  # noqa: F811
                                                tmp_path: Path) -> None:
     """The editor's previews carry the page's lines, line parameters and upright choice
-    (read back from the request sent), and the answer lists the segments kept."""
+    (read back from the request sent); the answer lists the segments kept, which are drawn
+    on the input; changing the lines choice previews again."""
     from test_pipeline_lines import lines_scene
     from test_service_page import RECORD_FORMS
 
